@@ -1,0 +1,178 @@
+"""`artic-est`: motion-capture markers to joint angles. Sub-commands stay thin: they call the library.
+
+Units: metres, radians, seconds everywhere (flags included) unless a flag says otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .errors import ArticError
+from .model import MarkerModel, plugin_config_path
+
+Arguments = Callable[[argparse.ArgumentParser], None]
+Runner = Callable[[argparse.Namespace], int]
+COMMANDS: dict[str, tuple[str, Arguments, Runner]] = {}
+
+
+def command(name: str, help: str, arguments: Arguments) -> Callable[[Runner], Runner]:
+    """Register a sub-command: `arguments(parser)` adds its flags, the decorated `run(args)` returns the exit code."""
+
+    def register(run: Runner) -> Runner:
+        COMMANDS[name] = (help, arguments, run)
+        return run
+
+    return register
+
+
+def add_model_arguments(parser: argparse.ArgumentParser, required: bool = True) -> None:
+    """--config FILE | --urdf FILE | --plugin NAME."""
+    group = parser.add_mutually_exclusive_group(required=required)
+    group.add_argument("--config", metavar="FILE", help="model config YAML (a calibrated YAML too)")
+    group.add_argument("--urdf", metavar="FILE", help="URDF whose marker_<name> links are the markers")
+    group.add_argument("--plugin", metavar="NAME", help="a reference plugin, e.g. index_finger")
+
+
+def load_model(args: argparse.Namespace) -> MarkerModel:
+    """The model the --config / --urdf / --plugin flags name."""
+    if getattr(args, "config", None):
+        return MarkerModel.from_yaml(args.config)
+    if getattr(args, "urdf", None):
+        return MarkerModel.from_urdf(args.urdf)
+    return MarkerModel.from_yaml(plugin_config_path(args.plugin))
+
+
+# check ------------------------------------------------------------------------------------------
+
+
+def describe(model: MarkerModel) -> dict:
+    """The model as plain data: nq, nv, joints, markers, parameters, base."""
+    pm = model.pin_model
+    joints = []
+    for name in model.joint_names:
+        joint = pm.joints[pm.getJointId(name)]
+        kind = model.config.urdf_info.joints[name].type
+        i = joint.idx_q
+        bounded = joint.nq == 1 and np.isfinite(model.lower[i])
+        joints.append(
+            {
+                "name": name,
+                "type": kind,
+                "idx_q": i,
+                "idx_v": joint.idx_v,
+                "lower": float(model.lower[i]) if bounded else None,
+                "upper": float(model.upper[i]) if bounded else None,
+                "unit": "m" if kind == "prismatic" else "rad",
+            }
+        )
+    markers = [
+        {"name": m.name, "link": m.link, "offset_m": list(m.offset), "std_m": m.std, "noise_std_m": float(s)}
+        for m, s in zip(model.config.markers, model.marker_std)
+    ]
+    prm = model.params
+    parameters = [
+        {
+            "name": n,
+            "value": float(v),
+            "lower": None if not np.isfinite(lo) else float(lo),
+            "upper": None if not np.isfinite(hi) else float(hi),
+            "std": float(s),
+            "unit": u,
+        }
+        for n, v, lo, hi, s, u in zip(prm.names, prm.values, prm.lower, prm.upper, prm.std, prm.units)
+    ]
+    return {
+        "name": model.config.name,
+        "urdf": str(model.config.urdf),
+        "base": {"link": model.config.base.link, "mode": model.config.base.mode},
+        "nq": model.nq,
+        "nv": model.nv,
+        "joints": joints,
+        "markers": markers,
+        "parameters": parameters,
+    }
+
+
+def _fmt(x: float | None, scale: float = 1.0, width: int = 8, digits: int = 1) -> str:
+    return f"{'-':>{width}}" if x is None else f"{x * scale:{width}.{digits}f}"
+
+
+def print_description(info: dict) -> None:
+    """A readable table of `describe`'s output: limits in degrees, offsets in mm."""
+    p = print
+    p(f"model {info['name']}: {info['urdf']}")
+    p(f"base: link {info['base']['link']}, mode {info['base']['mode']}; nq {info['nq']}, nv {info['nv']}")
+    p("")
+    p(f"{'joint':<20} {'type':<11} {'lower':>8} {'upper':>8}  unit")
+    for j in info["joints"]:
+        scale, unit = (1000.0, "mm") if j["unit"] == "m" else (180 / np.pi, "deg")
+        p(f"{j['name']:<20} {j['type']:<11} {_fmt(j['lower'], scale)} {_fmt(j['upper'], scale)}  {unit}")
+    p("")
+    p(f"{'marker':<16} {'link':<18} {'x mm':>7} {'y mm':>7} {'z mm':>7} {'prior std mm':>13} {'noise mm':>9}")
+    for m in info["markers"]:
+        x, y, z = (1000 * v for v in m["offset_m"])
+        p(f"{m['name']:<16} {m['link']:<18} {x:7.1f} {y:7.1f} {z:7.1f} {1000 * m['std_m']:13.1f} {1000 * m['noise_std_m']:9.1f}")
+    p("")
+    p(f"{'parameter':<22} {'value':>9} {'lower':>9} {'upper':>9} {'std':>8}  unit")
+    for q in info["parameters"]:
+        scale, unit = (1000.0, "mm") if q["unit"] == "m" else (1.0, "rad")
+        held = "  (held)" if q["std"] == 0 else ""
+        p(
+            f"{q['name']:<22} {_fmt(q['value'], scale, 9, 2)} {_fmt(q['lower'], scale, 9, 2)} "
+            f"{_fmt(q['upper'], scale, 9, 2)} {_fmt(q['std'], scale, 8, 2)}  {unit}{held}"
+        )
+    if "prior_decided" in info:
+        p("")
+        p("directions the markers cannot tell (the priors decide them):")
+        for d in info["prior_decided"] or ["none"]:
+            p(f"  {d}")
+
+
+def _check_arguments(parser: argparse.ArgumentParser) -> None:
+    add_model_arguments(parser)
+    parser.add_argument("--json", action="store_true", help="print the description as JSON")
+
+
+@command("check", "validate a model and print its joints, markers and parameters", _check_arguments)
+def run_check(args: argparse.Namespace) -> int:
+    from .identifiability import prior_decided_directions
+
+    model = load_model(args)
+    info = describe(model)
+    info["prior_decided"] = [d.describe() for d in prior_decided_directions(model)]
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        print_description(info)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argparse parser of every sub-command."""
+    parser = argparse.ArgumentParser(prog="artic-est", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name, (help_text, arguments, _) in COMMANDS.items():
+        arguments(sub.add_parser(name, help=help_text, description=help_text))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point: run a sub-command; an ArticError becomes one line on stderr and exit code 2."""
+    args = build_parser().parse_args(argv)
+    try:
+        return COMMANDS[args.command][2](args)
+    except ArticError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,401 @@
+"""The YAML model config: schema, loading and validation, every mistake one line naming file, key and fix.
+
+Schema (DESIGN.md): name, urdf, base {link, mode, prior {xyz, rpy, std_xyz, std_rot}}, joints,
+segments [{joint, axis, init, min, max, std}], markers {name: {link, offset, std}},
+noise {marker_std, jerk_psd}, rates {predict_hz}, couplings [{joint, follows, ratio, std}] and the
+`calibration:` block a calibrated file carries. Lengths in [m], angles in [rad].
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from .errors import ConfigError
+from .urdf import MOVABLE_TYPES, UrdfInfo, read_urdf
+
+DEFAULT_MARKER_STD_M = 0.003
+DEFAULT_OFFSET_STD_M = 0.01
+DEFAULT_JERK_PSD = 2.0e4  # rad^2/s^5 (revolute), used when a config names none
+DEFAULT_PRISMATIC_JERK_PSD = 10.0  # m^2/s^5
+DEFAULT_BASE_XYZ_JERK_PSD = 10.0  # m^2/s^5
+DEFAULT_PREDICT_HZ = 1000.0
+Vec3 = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class BasePrior:
+    """Prior of world_T_root: mean xyz [m], rpy [rad] (URDF convention), stds per axis [m], [rad]."""
+
+    xyz: Vec3 = (0.0, 0.0, 0.0)
+    rpy: Vec3 = (0.0, 0.0, 0.0)
+    std_xyz: Vec3 = (0.05, 0.05, 0.05)
+    std_rot: Vec3 = (0.5, 0.5, 0.5)
+
+
+@dataclass(frozen=True)
+class BaseConfig:
+    """The URDF root link, `fixed` (calibrated constant pose) or `floating` (tracked free flyer)."""
+
+    link: str
+    mode: str = "fixed"
+    prior: BasePrior = BasePrior()
+
+
+@dataclass(frozen=True)
+class SegmentConfig:
+    """A calibrated joint-origin translation `length * axis` in the parent link's frame; lengths in [m]."""
+
+    joint: str
+    axis: Vec3
+    init: float
+    min: float
+    max: float
+    std: float
+
+
+@dataclass(frozen=True)
+class MarkerConfig:
+    """A marker: parent link, offset (3,) in that link's frame [m], prior std of the offset [m]."""
+
+    name: str
+    link: str
+    offset: Vec3
+    std: float = DEFAULT_OFFSET_STD_M
+
+
+@dataclass(frozen=True)
+class CouplingConfig:
+    """A soft prior `q[joint] ≈ ratio * q[follows]` with std [rad] (e.g. DIP ≈ 2/3 PIP)."""
+
+    joint: str
+    follows: str
+    ratio: float
+    std: float
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """A validated model config. Paths are absolute; `source` is the YAML file (None from a bare URDF).
+
+    Attributes:
+        marker_std: Measurement noise std per marker [m], in marker order.
+        jerk_psd: Spectral density per tracked joint name, plus `base_xyz`, `base_rot` keys.
+    """
+
+    name: str
+    urdf: Path
+    urdf_info: UrdfInfo
+    base: BaseConfig
+    joints: tuple[str, ...]
+    segments: tuple[SegmentConfig, ...]
+    markers: tuple[MarkerConfig, ...]
+    marker_std: tuple[float, ...]
+    jerk_psd: Mapping[str, float]
+    predict_hz: float = DEFAULT_PREDICT_HZ
+    couplings: tuple[CouplingConfig, ...] = ()
+    calibration: Mapping[str, Any] | None = None
+    source: Path | None = None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
+TOP_KEYS = ("name", "urdf", "base", "joints", "segments", "markers", "noise", "rates", "couplings", "calibration")
+BASE_KEYS = ("link", "mode", "prior")
+PRIOR_KEYS = ("xyz", "rpy", "std_xyz", "std_rot")
+SEGMENT_KEYS = ("joint", "axis", "init", "min", "max", "std")
+MARKER_KEYS = ("link", "offset", "std")
+NOISE_KEYS = ("marker_std", "jerk_psd")
+RATES_KEYS = ("predict_hz",)
+COUPLING_KEYS = ("joint", "follows", "ratio", "std")
+_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
+
+
+class _Checker:
+    """Raises ConfigError prefixed with the file name; knows the schema's value types."""
+
+    def __init__(self, path: Path | str) -> None:
+        self.path = path
+
+    def fail(self, key: str, message: str) -> None:
+        raise ConfigError(f"{self.path}: {key}: {message}")
+
+    def keys(self, mapping: Any, allowed: tuple[str, ...], where: str) -> dict:
+        if not isinstance(mapping, dict):
+            self.fail(where or "top level", f"expected a mapping of {list(allowed)}, got {type(mapping).__name__}")
+        for key in mapping:
+            if key not in allowed:
+                close = difflib.get_close_matches(str(key), allowed, n=1)
+                hint = f"did you mean '{close[0]}'?" if close else f"valid keys are {list(allowed)}"
+                self.fail(f"{where}.{key}" if where else str(key), f"unknown key; {hint}")
+        return mapping
+
+    def number(self, value: Any, key: str) -> float:
+        if isinstance(value, str) and _NUMBER.match(value.strip()):
+            value = float(value)  # PyYAML reads 2e4 (no dot) as a string
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            self.fail(key, f"{value!r} is not a finite number; write a number such as 0.01")
+        return float(value)
+
+    def std(self, value: Any, key: str) -> float:
+        value = self.number(value, key)
+        if value < 0:
+            self.fail(key, f"std {value} is negative; write 0 to hold the value or a positive std")
+        return value
+
+    def vector(self, value: Any, key: str, n: int = 3) -> tuple[float, ...]:
+        if not isinstance(value, (list, tuple)):
+            self.fail(key, f"{value!r} is not a list; write {n} numbers like [0, 0, 0]")
+        if len(value) != n:
+            self.fail(key, f"has {len(value)} values; write exactly {n}")
+        return tuple(self.number(v, f"{key}[{i}]") for i, v in enumerate(value))
+
+    def vector_or_scalar(self, value: Any, key: str) -> Vec3:
+        if isinstance(value, (list, tuple)):
+            return self.vector(value, key)  # type: ignore[return-value]
+        return (self.number(value, key),) * 3  # type: ignore[return-value]
+
+    def name_in(self, value: Any, valid: tuple[str, ...], key: str, what: str) -> str:
+        if value not in valid:
+            close = difflib.get_close_matches(str(value), valid, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            self.fail(key, f"'{value}' is not a {what} of the URDF{hint}; valid {what}s: {list(valid)}")
+        return value
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A SafeLoader that refuses a key written twice in one mapping (e.g. two markers named alike)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key '{key}' (each name once)", key_node.start_mark
+                )
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+def load_yaml(path: str | Path) -> dict:
+    """Read a YAML mapping; a syntax error or a duplicate key becomes one line with its line number."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such config file; check the path")
+    try:
+        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown line"
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise ConfigError(f"{path}: YAML syntax error at {where}: {problem}; fix the syntax there") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a YAML mapping with keys {list(TOP_KEYS)}; the file is empty or a list")
+    return data
+
+
+def load_config(path: str | Path) -> ModelConfig:
+    """Load and validate a model config YAML file."""
+    path = Path(path).resolve()
+    data = load_yaml(path)
+    return parse_config(data, path)
+
+
+def config_from_urdf(urdf: str | Path) -> ModelConfig:
+    """The config a bare URDF implies: `marker_<name>` links as markers, every movable joint tracked."""
+    urdf = Path(urdf).resolve()
+    return parse_config({"urdf": str(urdf), "name": urdf.stem}, None)
+
+
+def parse_config(data: dict, path: Path | None) -> ModelConfig:
+    """Validate a config mapping; relative paths are relative to `path`'s folder."""
+    check = _Checker(path if path is not None else "config")
+    check.keys(data, TOP_KEYS, "")
+    if "urdf" not in data:
+        check.fail("urdf", "missing; write the URDF file's path, relative to this file")
+    if not isinstance(data["urdf"], str):
+        check.fail("urdf", f"{data['urdf']!r} is not a path; write the URDF file's path")
+    urdf = Path(data["urdf"])
+    if not urdf.is_absolute():
+        urdf = (path.parent if path is not None else Path.cwd()) / urdf
+    try:
+        info = read_urdf(urdf.resolve())
+    except ConfigError as exc:
+        raise ConfigError(f"{check.path}: urdf: {exc}") from None
+
+    base = _parse_base(check, data.get("base", {}), info)
+    movable = info.movable_joints
+    joints_value = data.get("joints")
+    if joints_value is None:
+        joints = movable
+    else:
+        if not isinstance(joints_value, list) or not joints_value:
+            check.fail("joints", "expected a non-empty list of joint names; omit the key to track every movable joint")
+        joints = tuple(check.name_in(j, movable, f"joints[{i}]", "movable joint") for i, j in enumerate(joints_value))
+        if len(set(joints)) != len(joints):
+            check.fail("joints", "lists a joint twice; list each once")
+    segments = tuple(_parse_segment(check, s, i, joints, info) for i, s in enumerate(_list(check, data, "segments")))
+    if len({s.joint for s in segments}) != len(segments):
+        check.fail("segments", "two segments on the same joint; give one per joint")
+    markers = _parse_markers(check, data.get("markers"), info)
+    noise = check.keys(data.get("noise", {}) or {}, NOISE_KEYS, "noise")
+    marker_std = _parse_marker_std(check, noise.get("marker_std", DEFAULT_MARKER_STD_M), markers)
+    jerk_psd = _parse_jerk(check, noise.get("jerk_psd", DEFAULT_JERK_PSD), joints, info)
+    rates = check.keys(data.get("rates", {}) or {}, RATES_KEYS, "rates")
+    predict_hz = check.number(rates.get("predict_hz", DEFAULT_PREDICT_HZ), "rates.predict_hz")
+    if predict_hz <= 0:
+        check.fail("rates.predict_hz", f"{predict_hz} is not positive; write a rate in Hz such as 1000")
+    couplings = tuple(_parse_coupling(check, c, i, joints) for i, c in enumerate(_list(check, data, "couplings")))
+    calibration = data.get("calibration")
+    if calibration is not None and not isinstance(calibration, dict):
+        check.fail("calibration", "expected the mapping a calibration writes; delete the key")
+    name = data.get("name", path.stem if path is not None else info.path.stem)
+    return ModelConfig(
+        name=str(name),
+        urdf=info.path,
+        urdf_info=info,
+        base=base,
+        joints=joints,
+        segments=segments,
+        markers=markers,
+        marker_std=marker_std,
+        jerk_psd=jerk_psd,
+        predict_hz=predict_hz,
+        couplings=couplings,
+        calibration=calibration,
+        source=path,
+    )
+
+
+def _list(check: _Checker, data: dict, key: str) -> list:
+    value = data.get(key) or []
+    if not isinstance(value, list):
+        check.fail(key, "expected a list of mappings (YAML '- {...}' items)")
+    return value
+
+
+def _parse_base(check: _Checker, value: Any, info: UrdfInfo) -> BaseConfig:
+    value = check.keys(value or {}, BASE_KEYS, "base")
+    link = value.get("link", info.root)
+    if link not in info.links:
+        check.name_in(link, info.links, "base.link", "link")
+    if link != info.root:
+        check.fail("base.link", f"'{link}' is not the URDF's root link; write '{info.root}'")
+    mode = value.get("mode", "fixed")
+    if mode not in ("fixed", "floating"):
+        check.fail("base.mode", f"'{mode}' is not a base mode; write 'fixed' or 'floating'")
+    prior = check.keys(value.get("prior", {}) or {}, PRIOR_KEYS, "base.prior")
+    defaults = BasePrior()
+    std_xyz = check.vector_or_scalar(prior.get("std_xyz", defaults.std_xyz), "base.prior.std_xyz")
+    std_rot = check.vector_or_scalar(prior.get("std_rot", defaults.std_rot), "base.prior.std_rot")
+    for key, stds in (("std_xyz", std_xyz), ("std_rot", std_rot)):
+        for i, s in enumerate(stds):
+            check.std(s, f"base.prior.{key}[{i}]")
+    return BaseConfig(
+        link=link,
+        mode=mode,
+        prior=BasePrior(
+            xyz=check.vector(prior.get("xyz", defaults.xyz), "base.prior.xyz"),  # type: ignore[arg-type]
+            rpy=check.vector(prior.get("rpy", defaults.rpy), "base.prior.rpy"),  # type: ignore[arg-type]
+            std_xyz=std_xyz,
+            std_rot=std_rot,
+        ),
+    )
+
+
+def _parse_segment(check: _Checker, value: Any, i: int, joints: tuple[str, ...], info: UrdfInfo) -> SegmentConfig:
+    where = f"segments[{i}]"
+    value = check.keys(value, SEGMENT_KEYS, where)
+    for key in SEGMENT_KEYS:
+        if key not in value:
+            check.fail(f"{where}.{key}", f"missing; a segment needs {list(SEGMENT_KEYS)}")
+    joint = value["joint"]
+    if joint not in joints:
+        check.name_in(joint, info.movable_joints, f"{where}.joint", "movable joint")
+        check.fail(f"{where}.joint", f"'{joint}' is not tracked; add it to joints: {list(joints)}")
+    axis = check.vector(value["axis"], f"{where}.axis")
+    norm = math.sqrt(sum(a * a for a in axis))
+    if norm < 1e-9:
+        check.fail(f"{where}.axis", "is the zero vector; write a non-zero direction such as [1, 0, 0]")
+    lo, hi = check.number(value["min"], f"{where}.min"), check.number(value["max"], f"{where}.max")
+    init = check.number(value["init"], f"{where}.init")
+    if lo > hi:
+        check.fail(f"{where}.min", f"min {lo} > max {hi}; swap them")
+    if not lo <= init <= hi:
+        check.fail(f"{where}.init", f"init {init} is outside [min {lo}, max {hi}]; move it inside")
+    return SegmentConfig(joint, tuple(a / norm for a in axis), init, lo, hi, check.std(value["std"], f"{where}.std"))  # type: ignore[arg-type]
+
+
+def _parse_markers(check: _Checker, value: Any, info: UrdfInfo) -> tuple[MarkerConfig, ...]:
+    urdf_markers = {name: (link, offset) for name, link, offset in info.marker_links}
+    if value is None:
+        if not info.marker_links:
+            check.fail("markers", f"no markers: the config has no 'markers:' and {info.path} has no 'marker_<name>' links; add either")
+        return tuple(MarkerConfig(name, link, offset) for name, link, offset in info.marker_links)
+    if not isinstance(value, dict) or not value:
+        check.fail("markers", "no markers; write a mapping 'name: {link: ..., offset: [x, y, z], std: 0.01}'")
+    markers = []
+    for name, spec in value.items():
+        where = f"markers.{name}"
+        spec = check.keys(spec, MARKER_KEYS, where)
+        if "link" not in spec:
+            if name not in urdf_markers:
+                check.fail(f"{where}.link", "missing; write the link the marker sits on")
+            spec = {"link": urdf_markers[name][0], "offset": list(urdf_markers[name][1]), **spec}
+        link = check.name_in(spec["link"], info.links, f"{where}.link", "link")
+        offset = check.vector(spec.get("offset", [0.0, 0.0, 0.0]), f"{where}.offset")
+        markers.append(MarkerConfig(str(name), link, offset, check.std(spec.get("std", DEFAULT_OFFSET_STD_M), f"{where}.std")))  # type: ignore[arg-type]
+    return tuple(markers)
+
+
+def _parse_marker_std(check: _Checker, value: Any, markers: tuple[MarkerConfig, ...]) -> tuple[float, ...]:
+    names = tuple(m.name for m in markers)
+    if isinstance(value, dict):
+        for key in value:
+            check.name_in(key, names, f"noise.marker_std.{key}", "marker")
+        default = DEFAULT_MARKER_STD_M
+        stds = tuple(check.std(value.get(n, default), f"noise.marker_std.{n}") for n in names)
+    else:
+        stds = (check.std(value, "noise.marker_std"),) * len(names)
+    for n, s in zip(names, stds):
+        if s == 0:
+            check.fail(f"noise.marker_std.{n}", "is 0; a measurement needs a positive noise std in m such as 0.003")
+    return stds
+
+
+def _parse_jerk(check: _Checker, value: Any, joints: tuple[str, ...], info: UrdfInfo) -> dict[str, float]:
+    def default(joint: str) -> float:
+        return DEFAULT_PRISMATIC_JERK_PSD if info.joints[joint].type == "prismatic" else DEFAULT_JERK_PSD
+
+    valid = joints + ("base_xyz", "base_rot")
+    if isinstance(value, dict):
+        for key in value:
+            check.name_in(key, valid, f"noise.jerk_psd.{key}", "tracked joint or base key")
+        psd = {j: value.get(j, default(j)) for j in joints}
+        psd["base_xyz"] = value.get("base_xyz", DEFAULT_BASE_XYZ_JERK_PSD)
+        psd["base_rot"] = value.get("base_rot", DEFAULT_JERK_PSD)
+    else:
+        psd = {j: value for j in joints}
+        psd["base_xyz"], psd["base_rot"] = DEFAULT_BASE_XYZ_JERK_PSD, value
+    out = {k: check.number(v, f"noise.jerk_psd.{k}") for k, v in psd.items()}
+    for k, v in out.items():
+        if v <= 0:
+            check.fail(f"noise.jerk_psd.{k}", f"{v} is not positive; write a spectral density such as 2.0e4")
+    return out
+
+
+def _parse_coupling(check: _Checker, value: Any, i: int, joints: tuple[str, ...]) -> CouplingConfig:
+    where = f"couplings[{i}]"
+    value = check.keys(value, COUPLING_KEYS, where)
+    joint = check.name_in(value.get("joint"), joints, f"{where}.joint", "tracked joint")
+    follows = check.name_in(value.get("follows"), joints, f"{where}.follows", "tracked joint")
+    std = check.std(value.get("std", 0.1), f"{where}.std")
+    if std == 0:
+        check.fail(f"{where}.std", "is 0; a soft coupling needs a positive std in rad such as 0.1")
+    return CouplingConfig(joint, follows, check.number(value.get("ratio", 2.0 / 3.0), f"{where}.ratio"), std)

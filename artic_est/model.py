@@ -1,0 +1,403 @@
+"""MarkerModel: a URDF with markers and calibratable parameters, on a Pinocchio model.
+
+Configuration `q` (nq,) is Pinocchio's: for a floating base q[0:3] is the root position [m] and
+q[3:7] its orientation quaternion (x, y, z, w), then the tracked joints [rad] or [m] (a continuous
+joint takes two entries, cos and sin). Velocities and Jacobian columns live in the tangent space
+(nv,): for a floating base v[0:6] is the root's twist in its LOCAL frame (linear [m], angular
+[rad]), then one coordinate per tracked joint.
+
+Parameter vector `p` (see `Parameters`): the fixed base pose (`base.x/y/z` [m] in the world and
+`base.rx/ry/rz` [rad], the rotation vector of the deviation from the prior rotation, so
+world_R_root = R_prior · exp(r)), then one length [m] per segment, then 3 offsets [m] per marker.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from .config import ModelConfig, config_from_urdf, load_config
+from .errors import ConfigError
+from .kernels import marker_kinematics
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Parameters:
+    """The calibratable parameters: names, prior means, bounds and prior stds, each of shape (P,).
+
+    `std == 0` holds a parameter at its value. Slices: `base` (6 for a fixed base, else empty),
+    `segments` (one per segment), `offsets` (3 per marker, marker order).
+    """
+
+    names: tuple[str, ...]
+    values: Array
+    lower: Array
+    upper: Array
+    std: Array
+    units: tuple[str, ...]
+    base: slice
+    segments: slice
+    offsets: slice
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def index(self, name: str) -> int:
+        """Position of a parameter by name."""
+        return self.names.index(name)
+
+
+def _plugin_dir() -> Path:
+    """Folder holding the reference plugins: the checkout's `plugins/` or the wheel's copy."""
+    checkout = Path(__file__).resolve().parent.parent / "plugins"
+    if checkout.is_dir():
+        return checkout
+    return Path(str(importlib.resources.files("artic_est") / "_data" / "plugins"))
+
+
+def plugin_names() -> list[str]:
+    """Names of the installed reference plugins."""
+    return sorted(p.name for p in _plugin_dir().iterdir() if (p / "model.yaml").is_file())
+
+
+def plugin_config_path(name: str) -> Path:
+    """`plugins/<name>/model.yaml`, or ConfigError listing the plugins."""
+    path = _plugin_dir() / name / "model.yaml"
+    if not path.is_file():
+        raise ConfigError(f"--plugin: '{name}' is not a plugin; valid plugins: {plugin_names()}")
+    return path
+
+
+class MarkerModel:
+    """A URDF body with markers, its Pinocchio model and data, and the parameters calibration fits.
+
+    The fast path `kinematics(q)` runs one Pinocchio pass (computeJointJacobians) and one compiled
+    kernel reading the joint placements and data.J in place: positions (M, 3) [m] and
+    d positions / d v (M, 3, nv), LOCAL_WORLD_ALIGNED, for the current parameters.
+    """
+
+    def __init__(self, config: ModelConfig, values: npt.ArrayLike | None = None) -> None:
+        self.config = config
+        info = config.urdf_info
+        self.floating = config.base.mode == "floating"
+        try:
+            if self.floating:
+                full = pin.buildModelFromUrdf(str(config.urdf), pin.JointModelFreeFlyer(), "base")
+            else:
+                full = pin.buildModelFromUrdf(str(config.urdf))
+        except (RuntimeError, ValueError) as exc:
+            raise ConfigError(f"{config.urdf}: Pinocchio cannot parse the URDF ({str(exc).splitlines()[0]}); fix the file") from None
+        locked = [full.getJointId(j) for j in info.movable_joints if j not in config.joints]
+        model = pin.buildReducedModel(full, locked, pin.neutral(full)) if locked else full
+        self.pin_model: pin.Model = model
+        self.marker_names = tuple(m.name for m in config.markers)
+        self.joint_names = config.joints
+        self.n_markers = len(self.marker_names)
+        self.nq, self.nv = model.nq, model.nv
+
+        # markers: joint, link placement in that joint's frame
+        self._marker_joint = np.empty(self.n_markers, dtype=np.int64)
+        self._link_rot = np.empty((self.n_markers, 3, 3))
+        self._link_trans = np.empty((self.n_markers, 3))
+        for i, marker in enumerate(config.markers):
+            frame = model.frames[model.getFrameId(marker.link, pin.BODY)]
+            self._marker_joint[i] = frame.parentJoint
+            self._link_rot[i] = frame.placement.rotation
+            self._link_trans[i] = frame.placement.translation
+        self._support = np.zeros((self.n_markers, self.nv))
+        for i, j in enumerate(self._marker_joint):
+            for k in model.supports[int(j)]:
+                if k > 0:
+                    idx, n = model.joints[k].idx_v, model.joints[k].nv
+                    self._support[i, idx : idx + n] = 1.0
+
+        # segments: joint, parent-link placement in the parent joint's frame, axis
+        self._segment_joint = [model.getJointId(s.joint) for s in config.segments]
+        self._segment_parent_rot = []
+        self._segment_parent_trans = []
+        for seg in config.segments:
+            parent_link = info.joints[seg.joint].parent
+            placement = model.frames[model.getFrameId(parent_link, pin.BODY)].placement
+            self._segment_parent_rot.append(placement.rotation.copy())
+            self._segment_parent_trans.append(placement.translation.copy())
+        self._segment_axis = np.array([s.axis for s in config.segments]).reshape(-1, 3)
+        # markers moved by each segment: the segment joint supports the marker's joint
+        self._segment_moves = np.array(
+            [[j in model.supports[int(mj)] for mj in self._marker_joint] for j in self._segment_joint], dtype=bool
+        ).reshape(len(self._segment_joint), self.n_markers)
+
+        self.params = self._build_parameters()
+        self.marker_std = np.array(config.marker_std)
+        self.predict_hz = config.predict_hz
+        self.jerk_psd = self._tangent_psd()
+        self.lower = model.lowerPositionLimit.copy()
+        self.upper = model.upperPositionLimit.copy()
+        self.lower[~np.isfinite(self.lower)] = -np.inf
+        self.upper[~np.isfinite(self.upper)] = np.inf
+        if self.floating:
+            self.lower[:7], self.upper[:7] = -np.inf, np.inf
+
+        self.data = model.createData()
+        self._placements = self._placement_view()
+        self._jacobian = self.data.J
+        self._positions = np.empty((self.n_markers, 3))
+        self._jac = np.empty((self.n_markers, 3, self.nv))
+        self.p = self.params.values.copy()
+        self.set_params(self.params.values if values is None else values)
+
+    # construction ---------------------------------------------------------------------------
+
+    @classmethod
+    def from_yaml(cls, path: str | Path) -> "MarkerModel":
+        """Model from a config YAML (a calibrated YAML is one too)."""
+        return cls(load_config(path))
+
+    @classmethod
+    def from_urdf(cls, path: str | Path) -> "MarkerModel":
+        """Model from a bare URDF: its `marker_<name>` links are the markers."""
+        return cls(config_from_urdf(path))
+
+    @classmethod
+    def from_plugin(cls, name: str) -> "MarkerModel":
+        """Model of a reference plugin (`plugins/<name>/model.yaml`)."""
+        return cls.from_yaml(plugin_config_path(name))
+
+    def _build_parameters(self) -> Parameters:
+        cfg = self.config
+        names, values, lower, upper, std, units = [], [], [], [], [], []
+        if not self.floating:
+            prior = cfg.base.prior
+            for axis, x, s in zip("xyz", prior.xyz, prior.std_xyz):
+                names.append(f"base.{axis}"), values.append(x), std.append(s), units.append("m")
+            for axis, s in zip("xyz", prior.std_rot):
+                names.append(f"base.r{axis}"), values.append(0.0), std.append(s), units.append("rad")
+            lower += [-np.inf] * 6
+            upper += [np.inf] * 6
+        n_base = len(names)
+        for seg in cfg.segments:
+            names.append(f"{seg.joint}.length"), values.append(seg.init), std.append(seg.std), units.append("m")
+            lower.append(seg.min), upper.append(seg.max)
+        n_seg = len(names)
+        for marker in cfg.markers:
+            for axis, x in zip("xyz", marker.offset):
+                names.append(f"{marker.name}.{axis}"), values.append(x), std.append(marker.std), units.append("m")
+                lower.append(-np.inf), upper.append(np.inf)
+        return Parameters(
+            names=tuple(names),
+            values=np.array(values, dtype=float),
+            lower=np.array(lower, dtype=float),
+            upper=np.array(upper, dtype=float),
+            std=np.array(std, dtype=float),
+            units=tuple(units),
+            base=slice(0, n_base),
+            segments=slice(n_base, n_seg),
+            offsets=slice(n_seg, len(names)),
+        )
+
+    def _tangent_psd(self) -> Array:
+        """Jerk spectral density per tangent coordinate, shape (nv,)."""
+        psd = np.empty(self.nv)
+        if self.floating:
+            psd[:3] = self.config.jerk_psd["base_xyz"]
+            psd[3:6] = self.config.jerk_psd["base_rot"]
+        for name in self.joint_names:
+            joint = self.pin_model.joints[self.pin_model.getJointId(name)]
+            psd[joint.idx_v : joint.idx_v + joint.nv] = self.config.jerk_psd[name]
+        return psd
+
+    def _placement_view(self) -> Array:
+        """A (n_joints, 12) array viewing data.oMi in place (column-major rotation, translation).
+
+        Pinocchio stores oMi contiguously (96 bytes per SE3); the layout is checked here and the
+        kinematics reads it with no Python call per joint. Falls back to a copy if it ever differs.
+        """
+        placements = self.data.oMi.tolist(False)
+        first = placements[0].rotation
+        addresses = [m.rotation.__array_interface__["data"][0] for m in placements]
+        translation_offset = placements[0].translation.__array_interface__["data"][0] - addresses[0]
+        contiguous = all(b - a == 96 for a, b in zip(addresses, addresses[1:]))
+        if contiguous and translation_offset == 72 and first.flags["F_CONTIGUOUS"]:
+            view = np.lib.stride_tricks.as_strided(first.reshape(-1, order="F"), shape=(len(placements), 12), strides=(96, 8))
+            self._placement_refs = placements  # keep the SE3 references alive with the view
+            return view
+        return np.empty((len(placements), 12))  # pragma: no cover - layout differs: copied in kinematics
+
+    # parameters -----------------------------------------------------------------------------
+
+    def set_params(self, p: npt.ArrayLike) -> None:
+        """Make `p` (P,) the current parameters: joint placements, marker positions, base pose."""
+        p = np.asarray(p, dtype=float)
+        if p.shape != (len(self.params),):
+            raise ValueError(f"p has shape {p.shape}, expected ({len(self.params)},)")
+        self.p = p.copy()
+        prm = self.params
+        if self.floating:
+            self._rot_base, self._trans_base = np.eye(3), np.zeros(3)
+        else:
+            prior_rot = pin.rpy.rpyToMatrix(np.array(self.config.base.prior.rpy))
+            self._base_r = p[3:6].copy()
+            self._rot_base = prior_rot @ pin.exp3(self._base_r)
+            self._trans_base = p[0:3].copy()
+        for k, (j, rot, trans, axis) in enumerate(
+            zip(self._segment_joint, self._segment_parent_rot, self._segment_parent_trans, self._segment_axis)
+        ):
+            placement = self.pin_model.jointPlacements[j]
+            placement.translation = trans + rot @ (p[prm.segments][k] * axis)
+            self.pin_model.jointPlacements[j] = placement
+        offsets = p[prm.offsets].reshape(self.n_markers, 3)
+        self._marker_local = np.einsum("mij,mj->mi", self._link_rot, offsets) + self._link_trans
+
+    def base_pose(self) -> pin.SE3:
+        """world_T_root for a fixed base (identity for a floating base, whose pose is in q)."""
+        return pin.SE3(self._rot_base, self._trans_base)
+
+    # kinematics -----------------------------------------------------------------------------
+
+    def kinematics(self, q: npt.ArrayLike) -> tuple[Array, Array]:
+        """Marker positions (M, 3) [m] and d positions / d v (M, 3, nv) at q, current parameters.
+
+        The arrays are reused buffers: copy them to keep them past the next call.
+        """
+        pin.computeJointJacobians(self.pin_model, self.data, np.asarray(q, dtype=float))
+        if not self._placement_view_live():
+            self._placements[:] = [np.concatenate([m.rotation.reshape(-1, order="F"), m.translation]) for m in self.data.oMi]
+        marker_kinematics(
+            self._placements,
+            self._jacobian,
+            self._marker_joint,
+            self._marker_local,
+            self._support,
+            self._rot_base,
+            self._trans_base,
+            self._positions,
+            self._jac,
+        )
+        return self._positions, self._jac
+
+    def _placement_view_live(self) -> bool:
+        return hasattr(self, "_placement_refs")
+
+    def positions(self, q: npt.ArrayLike) -> Array:
+        """Marker world positions (M, 3) [m] at q with the current parameters (a fresh array)."""
+        return self.kinematics(q)[0].copy()
+
+    def h(self, p: npt.ArrayLike, q: npt.ArrayLike) -> Array:
+        """Measurement model: marker world positions (M, 3) [m] for parameters p and configuration q."""
+        self._ensure_params(p)
+        return self.positions(q)
+
+    def dh_dq(self, p: npt.ArrayLike, q: npt.ArrayLike) -> Array:
+        """d h / d v of shape (M, 3, nv): tangent space, LOCAL_WORLD_ALIGNED."""
+        self._ensure_params(p)
+        return self.kinematics(q)[1].copy()
+
+    def dh_dp(self, p: npt.ArrayLike, q: npt.ArrayLike) -> Array:
+        """d h / d p of shape (M, 3, P) [m per unit of each parameter]."""
+        self._ensure_params(p)
+        positions, _ = self.kinematics(q)
+        return self.param_jacobian(positions)
+
+    def param_jacobian(self, positions: Array) -> Array:
+        """d h / d p (M, 3, P) at the configuration of the last `kinematics` call, whose positions are given."""
+        prm = self.params
+        out = np.zeros((self.n_markers, 3, len(prm)))
+        rot_base = self._rot_base
+        joint_rot = self._placements[:, :9].reshape(-1, 3, 3).transpose(0, 2, 1)  # column-major -> (n_joints, 3, 3)
+        if not self.floating:
+            out[:, :, 0:3] = np.eye(3)
+            root = (positions - self._trans_base) @ rot_base  # root-frame positions (M, 3)
+            # d(R_prior exp(r) x)/dr = -R [x]x Jexp3(r)
+            out[:, :, 3:6] = -np.einsum("ij,mjk,kl->mil", rot_base, _skew(root), pin.Jexp3(self._base_r))
+        for k, j in enumerate(self._segment_joint):
+            parent = self.pin_model.parents[j]
+            direction = rot_base @ joint_rot[parent] @ self._segment_parent_rot[k] @ self._segment_axis[k]
+            out[self._segment_moves[k], :, prm.segments.start + k] = direction
+        marker_rot = np.einsum("ij,mjk,mkl->mil", rot_base, joint_rot[self._marker_joint], self._link_rot)
+        for i in range(self.n_markers):
+            start = prm.offsets.start + 3 * i
+            out[i, :, start : start + 3] = marker_rot[i]
+        return out
+
+    def _ensure_params(self, p: npt.ArrayLike) -> None:
+        p = np.asarray(p, dtype=float)
+        if p.shape != self.p.shape or not np.array_equal(p, self.p):
+            self.set_params(p)
+
+    # configuration arithmetic ---------------------------------------------------------------
+
+    def neutral(self) -> Array:
+        """The zero pose q (nq,): the URDF's zero pose, the base at its prior for a floating base."""
+        q = pin.neutral(self.pin_model)
+        if self.floating:
+            prior = self.config.base.prior
+            q[:3] = prior.xyz
+            q[3:7] = pin.Quaternion(pin.rpy.rpyToMatrix(np.array(prior.rpy))).coeffs()
+        return q
+
+    def integrate(self, q: npt.ArrayLike, v: npt.ArrayLike) -> Array:
+        """q ⊕ v on the configuration manifold (pin.integrate)."""
+        return pin.integrate(self.pin_model, np.asarray(q, float), np.asarray(v, float))
+
+    def difference(self, q0: npt.ArrayLike, q1: npt.ArrayLike) -> Array:
+        """q1 ⊖ q0 in the tangent space (pin.difference), shape (nv,)."""
+        return pin.difference(self.pin_model, np.asarray(q0, float), np.asarray(q1, float))
+
+    def clip(self, q: Array) -> Array:
+        """q with every bounded coordinate inside the joint limits (in place, returned)."""
+        np.clip(q, self.lower, self.upper, out=q)
+        return q
+
+    def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> Array:
+        """A uniform random q inside the limits (shrunk by `margin` of each range); base at its prior."""
+        q = self.neutral()
+        for name in self.joint_names:
+            joint = self.pin_model.joints[self.pin_model.getJointId(name)]
+            i = joint.idx_q
+            if joint.nq == 2:  # continuous: cos, sin
+                angle = rng.uniform(-np.pi, np.pi)
+                q[i : i + 2] = np.cos(angle), np.sin(angle)
+            else:
+                lo, hi = self.lower[i], self.upper[i]
+                span = hi - lo
+                q[i] = rng.uniform(lo + margin * span, hi - margin * span)
+        return q
+
+    def joint_values(self, q: npt.ArrayLike) -> Array:
+        """One value per tracked joint (angle [rad] or position [m]), shape (n_joints,)."""
+        q = np.asarray(q, dtype=float)
+        out = np.empty(len(self.joint_names))
+        for n, name in enumerate(self.joint_names):
+            joint = self.pin_model.joints[self.pin_model.getJointId(name)]
+            i = joint.idx_q
+            out[n] = np.arctan2(q[i + 1], q[i]) if joint.nq == 2 else q[i]
+        return out
+
+    def joint_tangent_index(self, name: str) -> int:
+        """Index in the tangent space (nv,) of a tracked joint."""
+        return self.pin_model.joints[self.pin_model.getJointId(name)].idx_v
+
+    def with_params(self, values: npt.ArrayLike, **config_changes) -> "MarkerModel":
+        """A new model whose initial parameters are `values` (same config otherwise)."""
+        return MarkerModel(replace(self.config, **config_changes) if config_changes else self.config, values)
+
+    @property
+    def size_m(self) -> float:
+        """A typical size of the body [m]: the largest marker spread at the zero pose."""
+        positions = self.positions(self.neutral())
+        return float(np.max(np.linalg.norm(positions[:, None] - positions[None], axis=-1))) or 0.1
+
+
+def _skew(x: Array) -> Array:
+    """Skew matrices [x]x of shape (..., 3, 3) from vectors (..., 3)."""
+    out = np.zeros(x.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -x[..., 2], x[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = x[..., 2], -x[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -x[..., 1], x[..., 0]
+    return out

@@ -1,0 +1,230 @@
+"""The one interface every marker source has: timestamps and (M, 3) frames in metres, NaN = missing."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import secrets
+import sys
+from dataclasses import dataclass
+from typing import Iterator, Protocol, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import MarkerDataError
+
+
+@dataclass(frozen=True)
+class MarkerData:
+    """A recording held in memory.
+
+    Attributes:
+        times: Timestamps of shape (T,) in [s], non-decreasing.
+        markers: Positions of shape (T, M, 3) in [m]; NaN where a marker is missing.
+        labels: The M marker names, in column order.
+        rate: Nominal frame rate in [Hz].
+    """
+
+    times: npt.NDArray[np.float64]
+    markers: npt.NDArray[np.float64]
+    labels: tuple[str, ...]
+    rate: float
+
+    def __post_init__(self) -> None:
+        times = np.asarray(self.times, dtype=float)
+        markers = np.asarray(self.markers, dtype=float)
+        object.__setattr__(self, "times", times)
+        object.__setattr__(self, "markers", markers)
+        object.__setattr__(self, "labels", tuple(self.labels))
+        validate_markers(times, markers, len(self.labels))
+        if not np.isfinite(self.rate) or self.rate <= 0:
+            raise MarkerDataError(f"rate: {self.rate!r} Hz is not a positive number; give the capture rate in Hz")
+
+    def __len__(self) -> int:
+        return len(self.times)
+
+    def __iter__(self) -> Iterator[tuple[float, npt.NDArray[np.float64]]]:
+        return zip(self.times.tolist(), self.markers)
+
+    def matched(self, names: Sequence[str], source: str = "markers") -> "MarkerData":
+        """Reorder the columns to `names` (the model's markers), matching by label.
+
+        A name absent from the data becomes an all-NaN column with a warning; labels the model
+        does not know are dropped with a notice; no label in common is an error.
+        """
+        index = {label: i for i, label in enumerate(self.labels)}
+        common = [n for n in names if n in index]
+        if not common:
+            raise MarkerDataError(
+                f"{source}: no marker label in common with the model; file has {list(self.labels)[:12]}, "
+                f"model expects {list(names)}; rename the labels or the model's markers"
+            )
+        missing = [n for n in names if n not in index]
+        extra = [label for label in self.labels if label not in set(names)]
+        if missing:
+            print(f"warning: {source}: model markers absent from the data, treated as missing: {missing}", file=sys.stderr)
+        if extra:
+            print(f"notice: {source}: ignoring labels the model does not use: {extra}", file=sys.stderr)
+        out = np.full((len(self.times), len(names), 3), np.nan)
+        for j, n in enumerate(names):
+            if n in index:
+                out[:, j] = self.markers[:, index[n]]
+        return MarkerData(self.times, out, tuple(names), self.rate)
+
+
+def validate_markers(times: np.ndarray, markers: np.ndarray, n_labels: int | None = None) -> None:
+    """Raise MarkerDataError unless times is (T,) finite non-decreasing and markers (T, M, 3) without inf."""
+    if times.ndim != 1:
+        raise MarkerDataError(f"times: shape {times.shape} is not (T,); give one timestamp per frame in s")
+    if markers.ndim != 3 or markers.shape[2] != 3 or markers.shape[0] != times.shape[0]:
+        raise MarkerDataError(
+            f"markers: shape {markers.shape} is not (T={times.shape[0]}, M, 3); give one (M, 3) frame per timestamp"
+        )
+    if n_labels is not None and markers.shape[1] != n_labels:
+        raise MarkerDataError(f"markers: {markers.shape[1]} columns but {n_labels} labels; give one label per marker")
+    if not np.all(np.isfinite(times)):
+        raise MarkerDataError("times: contains NaN or inf; every frame needs a finite timestamp in s")
+    if np.any(np.diff(times) < 0):
+        k = int(np.argmax(np.diff(times) < 0)) + 1
+        raise MarkerDataError(f"times: goes backwards at frame {k} ({times[k - 1]} s -> {times[k]} s); sort the frames")
+    if np.any(np.isinf(markers)):
+        raise MarkerDataError("markers: contains inf; write NaN for a missing marker")
+
+
+class MarkerSource(Protocol):
+    """Anything that yields (time [s], markers (M, 3) [m]) frames, with `rate` [Hz] and `labels`."""
+
+    rate: float
+    labels: tuple[str, ...]
+
+    def __iter__(self) -> Iterator[tuple[float, npt.NDArray[np.float64]]]: ...
+
+
+# Helpers shared by the file readers and writers (c3d.py, trc.py, tsv.py, csvfile.py, npz.py).
+
+UNIT_TO_M = {"mm": 1e-3, "cm": 1e-2, "m": 1.0}
+"""Length units a marker file may declare, and their size in [m]."""
+
+
+def unit_scale(units: str, where: str) -> float:
+    """Size in [m] of one `units` ("mm", "cm" or "m"); `where` names the file and field for the error."""
+    scale = UNIT_TO_M.get(units.strip().lower())
+    if scale is None:
+        raise MarkerDataError(f"{where}: unknown length unit {units!r}; write one of {sorted(UNIT_TO_M)}")
+    return scale
+
+
+def estimate_rate(times: npt.NDArray[np.float64], source: str) -> float:
+    """Frame rate in [Hz] from timestamps of shape (T,) in [s]: one over the median frame interval."""
+    if len(times) < 2:
+        raise MarkerDataError(f"{source}: cannot tell the frame rate from {len(times)} frame(s); store the rate or more frames")
+    dt = float(np.median(np.diff(times)))
+    if not dt > 0:
+        raise MarkerDataError(f"{source}: the timestamps do not advance (median interval {dt} s); give one time per frame in s")
+    return 1.0 / dt
+
+
+def checked(source: str, times: npt.ArrayLike, markers: npt.ArrayLike, labels: Sequence[str], rate: float) -> MarkerData:
+    """Build a MarkerData from what a file holds, or raise MarkerDataError prefixed with `source`.
+
+    Args:
+        source: The file name, for messages.
+        times: Timestamps of shape (T,) in [s], T >= 1.
+        markers: Positions of shape (T, M, 3) in [m], M >= 1, NaN = missing.
+        labels: M distinct marker names.
+        rate: Frame rate in [Hz].
+    """
+    labels = [str(label) for label in labels]
+    seen: dict[str, int] = {}
+    for j, label in enumerate(labels):
+        if label in seen:
+            raise MarkerDataError(f"{source}: marker label {label!r} appears twice (markers {seen[label] + 1} and {j + 1}); rename one")
+        seen[label] = j
+    try:
+        data = MarkerData(np.asarray(times, dtype=float), np.asarray(markers, dtype=float), tuple(labels), float(rate))
+    except (MarkerDataError, TypeError, ValueError) as error:
+        raise MarkerDataError(f"{source}: {error}") from None
+    if len(data) == 0:
+        raise MarkerDataError(f"{source}: no frames; the recording is empty")
+    if not labels:
+        raise MarkerDataError(f"{source}: no markers; the recording holds no 3D points")
+    return data
+
+
+def parse_numbers(
+    rows: Sequence[Sequence[str]], line_numbers: Sequence[int], columns: Sequence[str], source: str, required: Sequence[int] = ()
+) -> npt.NDArray[np.float64]:
+    """Parse text cells into floats; an empty cell or "nan" is NaN.
+
+    Args:
+        rows: R >= 1 rows of exactly C cells each.
+        line_numbers: The 1-based line of each row in the file, for messages.
+        columns: The C column names, for messages.
+        source: The file name, for messages.
+        required: Columns that may not be empty or NaN (e.g. the time).
+
+    Returns:
+        Array of shape (R, C).
+
+    Raises:
+        MarkerDataError: naming the line and column of a cell that is not a finite number, or empty where required.
+    """
+    if not rows:
+        raise MarkerDataError(f"{source}: no data rows; the file holds no frames")
+
+    def where(r: int, c: int) -> str:
+        return f"{source}: line {line_numbers[r]}, column {c + 1} {columns[c]!r}"
+
+    def number(cell: str, r: int, c: int) -> float:
+        try:
+            return float(cell) if cell.strip() else float("nan")
+        except ValueError:
+            raise MarkerDataError(f"{where(r, c)}: {cell!r} is not a number; leave the cell empty for a missing marker") from None
+
+    try:
+        table = np.array([[cell if cell.strip() else "nan" for cell in row] for row in rows], dtype=float)
+    except ValueError:  # find the culprit cell, one at a time
+        table = np.array([[number(cell, r, c) for c, cell in enumerate(row)] for r, row in enumerate(rows)])
+    bad = np.isinf(table)
+    bad[:, list(required)] |= np.isnan(table[:, list(required)])
+    if bad.any():
+        r, c = (int(i) for i in np.argwhere(bad)[0])
+        if np.isinf(table[r, c]):
+            raise MarkerDataError(f"{where(r, c)}: {rows[r][c]!r} is infinite; leave the cell empty for a missing marker")
+        raise MarkerDataError(f"{where(r, c)}: no value; every row needs one here")
+    return table
+
+
+def read_text(path: str) -> str:
+    """The text of a file, UTF-8 (with or without BOM) or else Latin-1."""
+    with open(path, "rb") as f:
+        raw = f.read()
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError:
+        return raw.decode("latin-1")
+
+
+@contextlib.contextmanager
+def atomic_output(path: str) -> Iterator[str]:
+    """Yield a temporary file name beside `path`; move it onto `path` on success, delete it on failure.
+
+    The temporary name keeps the extension (ezc3d appends ".c3d" otherwise), so a crash never leaves
+    a partial `path`.
+    """
+    folder, name = os.path.split(os.path.abspath(path))
+    if os.path.isdir(path):
+        raise MarkerDataError(f"{path}: is a folder; give a file name to write")
+    if not os.path.isdir(folder):
+        raise MarkerDataError(f"{path}: folder {folder} does not exist; create it first")
+    stem, ext = os.path.splitext(name)
+    tmp = os.path.join(folder, f".{stem}.{secrets.token_hex(4)}.tmp{ext.lower()}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except OSError as error:
+        raise MarkerDataError(f"{path}: cannot write ({error.strerror or error})") from None
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(tmp)

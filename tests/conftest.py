@@ -1,0 +1,31 @@
+"""Shared fixtures and helpers: paths to the repo's models, a NaN-rejecting assert_close."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+MODELS = Path(__file__).resolve().parent / "models"
+INDEX_FINGER = ROOT / "plugins" / "index_finger" / "model.yaml"
+INDEX_FINGER_URDF = ROOT / "urdf" / "index_finger.urdf"
+CHAIN = MODELS / "chain.yaml"
+CHAIN_FLOATING = MODELS / "chain_floating.yaml"
+IN_CI = os.environ.get("CI", "").lower() == "true"
+
+
+def assert_close(actual, expected, atol: float = 1e-9, rtol: float = 0.0) -> None:
+    """np.testing.assert_allclose that also fails on any NaN in either array."""
+    actual, expected = np.asarray(actual, float), np.asarray(expected, float)
+    assert not np.isnan(actual).any(), "actual contains NaN"
+    assert not np.isnan(expected).any(), "expected contains NaN"
+    np.testing.assert_allclose(actual, expected, atol=atol, rtol=rtol)
+
+
+@pytest.fixture(params=[INDEX_FINGER, CHAIN, CHAIN_FLOATING], ids=["index_finger", "chain", "chain_floating"])
+def model_path(request) -> Path:
+    """Each repo model config in turn: the reference finger, a fixed chain, a floating chain."""
+    return request.param
