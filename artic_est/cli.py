@@ -152,6 +152,51 @@ def run_check(args: argparse.Namespace) -> int:
     return 0
 
 
+# simulate ---------------------------------------------------------------------------------------
+
+
+def _simulate_arguments(parser: argparse.ArgumentParser) -> None:
+    add_model_arguments(parser)
+    flag = parser.add_argument
+    flag("--seconds", type=float, default=10.0, metavar="S", help="duration in s (default 10)")
+    flag("--rate", type=float, default=480.0, metavar="HZ", help="frame rate in Hz (default 480)")
+    flag("--noise", type=float, default=0.003, metavar="M", help="marker noise std per coordinate in m (default 0.003)")
+    flag("--occlusion", type=float, default=0.0, metavar="RATIO", help="i.i.d. hidden-sample ratio in [0, 1) (default 0)")
+    flag("--bursts", type=float, default=0.0, metavar="R", help="occlusion bursts per second, one marker or one link each (default 0)")
+    flag("--burst-s", type=float, default=0.2, metavar="S", help="duration of a burst in s (default 0.2)")
+    flag("--outliers", type=float, default=0.0, metavar="P", help="probability a visible sample is thrown 2-4 cm (default 0)")
+    flag("--swaps", type=float, default=0.0, metavar="R", help="label swaps per second, 20-200 ms each (default 0)")
+    flag("--speed", type=float, default=1.0, metavar="F", help="motion speed factor (default 1)")
+    flag("--seed", type=int, default=0, metavar="N", help="random seed, a non-negative integer (default 0)")
+    flag("--out", required=True, metavar="FILE", help="markers file (.c3d, .trc, .csv, .npz); truth in <stem>.truth.npz beside it")
+
+
+@command("simulate", "simulated motion capture: write a markers file and its truth", _simulate_arguments)
+def run_simulate(args: argparse.Namespace) -> int:
+    import os
+
+    from .sources.files import write_markers
+    from .sources.sim import simulate, truth_path, write_truth
+
+    model = load_model(args)
+    names = ("seconds", "rate", "noise", "occlusion", "bursts", "burst_s", "outliers", "swaps", "speed", "seed")
+    settings = {name: getattr(args, name) for name in names}
+    data, truth = simulate(model, **settings)
+    truth_file = truth_path(args.out)
+    write_markers(args.out, data)
+    try:
+        write_truth(truth_file, truth)
+    except BaseException:
+        os.remove(args.out)  # no markers without their truth
+        raise
+    print(
+        f"simulated {len(data)} frames x {model.n_markers} markers at {data.rate:g} Hz: "
+        f"{100 * truth.occlusion_ratio:.1f} % hidden, {truth.n_bursts} bursts, {truth.n_outliers} outliers, "
+        f"{truth.n_swaps} swaps -> {args.out}, {truth_file}"
+    )
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of every sub-command."""
     parser = argparse.ArgumentParser(prog="artic-est", description=__doc__)

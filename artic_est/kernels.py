@@ -55,3 +55,262 @@ def marker_kinematics(
             d2 = jacobian[2, k] + w0 * p1 - w1 * p0
             for r in range(3):
                 jac_out[i, r, k] = rot_base[r, 0] * d0 + rot_base[r, 1] * d1 + rot_base[r, 2] * d2
+
+
+@_jit
+def jerk_transition(dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per-coordinate transition F (3, 3) and unit-density process noise Q (3, 3) of the white-jerk model.
+
+    State [x, xd, xdd]; Q is for spectral density 1 (multiply by s):
+    F = [[1, dt, dt²/2], [0, 1, dt], [0, 0, 1]],
+    Q = [[dt⁵/20, dt⁴/8, dt³/6], [dt⁴/8, dt³/3, dt²/2], [dt³/6, dt²/2, dt]].
+    """
+    f = np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
+    d2, d3 = dt * dt, dt * dt * dt
+    d4, d5 = d3 * dt, d3 * d2
+    q = np.array([[d5 / 20.0, d4 / 8.0, d3 / 6.0], [d4 / 8.0, d3 / 3.0, d2 / 2.0], [d3 / 6.0, d2 / 2.0, dt]])
+    return f, q
+
+
+@_jit
+def predict_covariance(cov: np.ndarray, dt: float, psd: np.ndarray) -> None:
+    """P <- F P F' + Q in place, for the block layout [q (nv) | qd (nv) | qdd (nv)].
+
+    F acts per tangent coordinate, so each (k, l) pair of coordinates is a 3x3 sub-block:
+    O(9 nv²) work instead of the (3 nv)³ of a dense product.
+    """
+    nv = psd.shape[0]
+    h = 0.5 * dt * dt
+    _, qn = jerk_transition(dt)
+    m = np.empty((3, 3))
+    for k in range(nv):
+        for l in range(k, nv):
+            # m = F p (rows), where p[b, c] = P[b*nv + k, c*nv + l]
+            for c in range(3):
+                p0 = cov[k, c * nv + l]
+                p1 = cov[nv + k, c * nv + l]
+                p2 = cov[2 * nv + k, c * nv + l]
+                m[0, c] = p0 + dt * p1 + h * p2
+                m[1, c] = p1 + dt * p2
+                m[2, c] = p2
+            for b in range(3):
+                n0 = m[b, 0] + dt * m[b, 1] + h * m[b, 2]
+                n1 = m[b, 1] + dt * m[b, 2]
+                n2 = m[b, 2]
+                if k == l:
+                    n0 += psd[k] * qn[b, 0]
+                    n1 += psd[k] * qn[b, 1]
+                    n2 += psd[k] * qn[b, 2]
+                cov[b * nv + k, l] = n0
+                cov[b * nv + k, nv + l] = n1
+                cov[b * nv + k, 2 * nv + l] = n2
+                # the (l, k) sub-block is the transpose
+                cov[l, b * nv + k] = n0
+                cov[nv + l, b * nv + k] = n1
+                cov[2 * nv + l, b * nv + k] = n2
+
+
+@_jit
+def predict_state(va: np.ndarray, cov: np.ndarray, dt: float, psd: np.ndarray, q_std: np.ndarray) -> np.ndarray:
+    """Jerk-model prediction over dt [s]: va = [qd | qdd] and P in place; returns the q increment.
+
+    Returns dq (nv,) = (qd + qdd dt / 2) dt, to be applied with pin.integrate; q_std (nv,) gets the
+    predicted std of q.
+    """
+    nv = psd.shape[0]
+    dq = np.empty(nv)
+    for k in range(nv):
+        dq[k] = (va[k] + 0.5 * dt * va[nv + k]) * dt
+        va[k] += va[nv + k] * dt
+    predict_covariance(cov, dt, psd)
+    for k in range(nv):
+        q_std[k] = np.sqrt(cov[k, k])
+    return dq
+
+
+@_jit
+def _solve_in_place(a: np.ndarray, b: np.ndarray) -> None:
+    """Solve a x = b for x by Gaussian elimination with partial pivoting; a (n, n) and b (n, k) are overwritten, b holds x."""
+    n = a.shape[0]
+    k = b.shape[1]
+    for col in range(n):
+        pivot = col
+        best = abs(a[col, col])
+        for r in range(col + 1, n):
+            if abs(a[r, col]) > best:
+                best = abs(a[r, col])
+                pivot = r
+        if pivot != col:
+            for c in range(n):
+                a[col, c], a[pivot, c] = a[pivot, c], a[col, c]
+            for c in range(k):
+                b[col, c], b[pivot, c] = b[pivot, c], b[col, c]
+        inv = 1.0 / a[col, col]
+        for r in range(col + 1, n):
+            f = a[r, col] * inv
+            if f != 0.0:
+                for c in range(col + 1, n):
+                    a[r, c] -= f * a[col, c]
+                for c in range(k):
+                    b[r, c] -= f * b[col, c]
+    for col in range(n - 1, -1, -1):
+        inv = 1.0 / a[col, col]
+        for c in range(k):
+            acc = b[col, c]
+            for r in range(col + 1, n):
+                acc -= a[col, r] * b[r, c]
+            b[col, c] = acc * inv
+
+
+@_jit
+def _mahalanobis3(s: np.ndarray, r: np.ndarray) -> float:
+    """r' s⁻¹ r for a symmetric positive definite 3x3 s, by its Cholesky factor."""
+    l00 = np.sqrt(s[0, 0])
+    l10 = s[1, 0] / l00
+    l20 = s[2, 0] / l00
+    l11 = np.sqrt(s[1, 1] - l10 * l10)
+    l21 = (s[2, 1] - l20 * l10) / l11
+    l22 = np.sqrt(s[2, 2] - l20 * l20 - l21 * l21)
+    y0 = r[0] / l00
+    y1 = (r[1] - l10 * y0) / l11
+    y2 = (r[2] - l20 * y0 - l21 * y1) / l22
+    return y0 * y0 + y1 * y1 + y2 * y2
+
+
+@_jit
+def gated_update(
+    cov: np.ndarray,
+    va: np.ndarray,
+    jac: np.ndarray,
+    frame: np.ndarray,
+    positions: np.ndarray,
+    variance: np.ndarray,
+    gate: float,
+    dq: np.ndarray,
+    used: np.ndarray,
+    gated: np.ndarray,
+    q_std: np.ndarray,
+) -> tuple[float, int, int]:
+    """Measurement update of the [q, qd, qdd] covariance from the visible, gate-passing markers.
+
+    The markers see only q, so the update is written in information form on the q block:
+    Λ = Σ Jᵢ'Jᵢ/σᵢ², η = Σ Jᵢ'rᵢ/σᵢ², G = (I + Λ P_qq)⁻¹, dx = P[:, q] G η,
+    P <- P - P[:, q] G Λ P[q, :] (the Woodbury form of the Kalman update: no (3M)² innovation
+    matrix, cost ~ nv³ + nv² M). Each marker is first gated on its own Mahalanobis distance
+    rᵢ'(Jᵢ P_qq Jᵢ' + σᵢ² I)⁻¹rᵢ. The result is symmetrised.
+
+    Args:
+        cov: Covariance (3 nv, 3 nv), updated in place.
+        va: [qd | qdd] (2 nv,), corrected in place.
+        jac: d marker / d q at the predicted q, shape (M, 3, nv).
+        frame: Measured positions (M, 3) [m]; NaN rows are missing markers.
+        positions: Predicted positions (M, 3) [m].
+        variance: Marker noise variance (M,) [m²].
+        gate: Chi-square threshold (3 dof) on the squared Mahalanobis distance.
+        dq: Output correction of q (nv,), to apply with pin.integrate.
+        used, gated: Output masks (M,).
+        q_std: Output std of q after the update (nv,).
+
+    Returns:
+        (NIS of the used markers, markers used, markers gated); markers used is -1 if the frame
+        holds an inf (nothing is changed then).
+    """
+    n_markers, _, nv = jac.shape
+    n = cov.shape[0]
+    for i in range(n_markers):
+        for r in range(3):
+            if np.isinf(frame[i, r]):
+                return 0.0, -1, 0
+    residual = frame - positions
+    dx = np.zeros(n)
+    n_gated = 0
+    lam = np.zeros((nv, nv))
+    eta = np.zeros(nv)
+    rr = 0.0
+    n_used = 0
+    t = np.empty((3, nv))
+    s = np.empty((3, 3))
+    for i in range(n_markers):
+        used[i] = False
+        gated[i] = False
+        if np.isnan(residual[i, 0]) or np.isnan(residual[i, 1]) or np.isnan(residual[i, 2]):
+            continue
+        for r in range(3):  # t = J_i P_qq
+            for c in range(nv):
+                acc = 0.0
+                for k in range(nv):
+                    acc += jac[i, r, k] * cov[k, c]
+                t[r, c] = acc
+        for r in range(3):  # s = t J_i' + σ² I
+            for c in range(r + 1):
+                acc = 0.0
+                for k in range(nv):
+                    acc += t[r, k] * jac[i, c, k]
+                s[r, c] = acc
+                s[c, r] = acc
+            s[r, r] += variance[i]
+        if _mahalanobis3(s, residual[i]) > gate:
+            gated[i] = True
+            n_gated += 1
+            continue
+        used[i] = True
+        n_used += 1
+        w = 1.0 / variance[i]
+        for a in range(nv):
+            for r in range(3):
+                ja = jac[i, r, a] * w
+                eta[a] += ja * residual[i, r]
+                for b in range(a, nv):
+                    lam[a, b] += ja * jac[i, r, b]
+        for r in range(3):
+            rr += residual[i, r] * residual[i, r] * w
+    if n_used == 0:
+        dq[:] = 0.0
+        for k in range(nv):
+            q_std[k] = np.sqrt(cov[k, k])
+        return 0.0, 0, n_gated
+    for a in range(nv):
+        for b in range(a):
+            lam[a, b] = lam[b, a]
+    # w_mat = I + Λ P_qq ; rhs = [Λ | η] -> [G Λ | G η]
+    w_mat = np.empty((nv, nv))
+    rhs = np.empty((nv, nv + 1))
+    for r in range(nv):
+        for c in range(nv):
+            acc = 0.0
+            for k in range(nv):
+                acc += lam[r, k] * cov[k, c]
+            w_mat[r, c] = acc + (1.0 if r == c else 0.0)
+            rhs[r, c] = lam[r, c]
+        rhs[r, nv] = eta[r]
+    _solve_in_place(w_mat, rhs)
+    nis = rr
+    for r in range(n):  # dx = P[:, q] G η ; NIS = r'R⁻¹r - η' P_qq G η
+        acc = 0.0
+        for k in range(nv):
+            acc += cov[r, k] * rhs[k, nv]
+        dx[r] = acc
+        if r < nv:
+            nis -= eta[r] * acc
+    a_mat = cov[:, :nv].copy()  # P[:, q], read while P is overwritten
+    n_mat = np.empty((n, nv))  # P[:, q] G Λ
+    for r in range(n):
+        for c in range(nv):
+            acc = 0.0
+            for k in range(nv):
+                acc += a_mat[r, k] * rhs[k, c]
+            n_mat[r, c] = acc
+    for r in range(n):  # P <- P - (P[:, q] G Λ) P[q, :]
+        for c in range(r, n):
+            acc = 0.0
+            for k in range(nv):
+                acc += n_mat[r, k] * a_mat[c, k]
+            value = 0.5 * (cov[r, c] + cov[c, r]) - acc
+            cov[r, c] = value
+            cov[c, r] = value
+    for k in range(nv):
+        dq[k] = dx[k]
+        q_std[k] = np.sqrt(cov[k, k])
+    for k in range(2 * nv):
+        va[k] += dx[nv + k]
+    return nis, n_used, n_gated

@@ -134,6 +134,12 @@ def checked(source: str, times: npt.ArrayLike, markers: npt.ArrayLike, labels: S
         markers: Positions of shape (T, M, 3) in [m], M >= 1, NaN = missing.
         labels: M distinct marker names.
         rate: Frame rate in [Hz].
+
+    Returns:
+        The recording; a marker with any NaN coordinate is NaN in all three.
+
+    Raises:
+        MarkerDataError: duplicate labels, no frames or markers, or what validate_markers refuses.
     """
     labels = [str(label) for label in labels]
     seen: dict[str, int] = {}
@@ -142,7 +148,10 @@ def checked(source: str, times: npt.ArrayLike, markers: npt.ArrayLike, labels: S
             raise MarkerDataError(f"{source}: marker label {label!r} appears twice (markers {seen[label] + 1} and {j + 1}); rename one")
         seen[label] = j
     try:
-        data = MarkerData(np.asarray(times, dtype=float), np.asarray(markers, dtype=float), tuple(labels), float(rate))
+        markers = np.array(markers, dtype=float)  # a copy, completed below
+        if markers.ndim == 3:
+            markers[np.isnan(markers).any(axis=2)] = np.nan
+        data = MarkerData(np.asarray(times, dtype=float), markers, tuple(labels), float(rate))
     except (MarkerDataError, TypeError, ValueError) as error:
         raise MarkerDataError(f"{source}: {error}") from None
     if len(data) == 0:
@@ -207,7 +216,7 @@ def read_text(path: str) -> str:
 
 
 @contextlib.contextmanager
-def atomic_output(path: str) -> Iterator[str]:
+def atomic_output(path: str | os.PathLike[str]) -> Iterator[str]:
     """Yield a temporary file name beside `path`; move it onto `path` on success, delete it on failure.
 
     The temporary name keeps the extension (ezc3d appends ".c3d" otherwise), so a crash never leaves

@@ -1,0 +1,239 @@
+"""Stage 2: an Extended Kalman Filter with a white-noise-jerk process model, for any MarkerModel.
+
+State: mean configuration q (nq,) on Pinocchio's manifold, velocity qd (nv,) and acceleration
+qdd (nv,) in its tangent space. The covariance P (3 nv, 3 nv) is over the error state
+[δq | δqd | δqdd], block by block (δq in the tangent space at q; units rad or m, per second, per
+second squared). The mean moves with `pin.integrate`, so a floating base works; joint limits are
+enforced on the mean.
+
+Prediction is exact for the linear jerk model at any step (it composes: two 1 ms steps equal one
+2 ms step), so a frame is predicted to its own timestamp and `predict(t)` gives estimates in
+between. Each visible marker is gated on its Mahalanobis distance (chi-square, 3 dof); the
+update works in information form on the q block (kernels.gated_update).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+from scipy.stats import chi2
+
+from .errors import TrackingError
+from .ik import solve_ik
+from .kernels import gated_update, jerk_transition, predict_state
+from .model import MarkerModel
+
+Array = npt.NDArray[np.float64]
+DEFAULT_GATE_PROBABILITY = 0.999
+DEFAULT_LOST_FRAMES = 10
+DEFAULT_REACQUIRE_AFTER_S = 0.1
+INITIAL_MOTION_S = 0.1  # v and a start with the spread the jerk noise builds in this time
+
+
+class Estimate(NamedTuple):
+    """The filter's output at one time (a NamedTuple: cheap to make at every step).
+
+    Attributes:
+        time: Time in [s].
+        q: Configuration (nq,).
+        qd: Tangent velocity (nv,).
+        qdd: Tangent acceleration (nv,).
+        q_std: Standard deviation of q per tangent coordinate (nv,) [rad] or [m].
+        nis: Normalised innovation squared of the used markers (0 without an update).
+        dof: Degrees of freedom of `nis` (3 per used marker).
+        used: Markers that updated the state (M,).
+        gated: Visible markers rejected by the gate (M,).
+        reacquired: True when this frame restarted the track by IK.
+    """
+
+    time: float
+    q: Array
+    qd: Array
+    qdd: Array
+    q_std: Array
+    nis: float
+    dof: int
+    used: npt.NDArray[np.bool_]
+    gated: npt.NDArray[np.bool_]
+    reacquired: bool = False
+
+
+@dataclass
+class History:
+    """What the RTS smoother needs, one entry per update step (lists of arrays).
+
+    Each entry k: time, dt from the previous entry [s], the predicted mean (q, v, a) and covariance
+    before the update, the filtered mean and covariance after it, and whether the track restarted.
+    """
+
+    time: list = field(default_factory=list)
+    dt: list = field(default_factory=list)
+    q_pred: list = field(default_factory=list)
+    va_pred: list = field(default_factory=list)
+    cov_pred: list = field(default_factory=list)
+    q_filt: list = field(default_factory=list)
+    va_filt: list = field(default_factory=list)
+    cov_filt: list = field(default_factory=list)
+    restart: list = field(default_factory=list)
+
+
+class JerkEKF:
+    """Jerk-model EKF tracking `model`'s configuration from marker frames.
+
+    Works the moment it is built: noise from the model's config (marker_std, jerk_psd), the first
+    frame initialises it by IK. Use `step(t, frame)` per marker frame and `predict(t)` in between.
+
+    Args:
+        model: The marker model (calibrated or not).
+        gate_probability: Per-marker chi-square (3 dof) gate; a marker beyond it is rejected.
+        lost_frames: Consecutive frames with most visible markers gated that declare the track lost.
+        reacquire_after_s: A gap without any update longer than this restarts the track by IK.
+        record: Keep a `History` for the RTS smoother.
+    """
+
+    def __init__(
+        self,
+        model: MarkerModel,
+        gate_probability: float = DEFAULT_GATE_PROBABILITY,
+        lost_frames: int = DEFAULT_LOST_FRAMES,
+        reacquire_after_s: float = DEFAULT_REACQUIRE_AFTER_S,
+        record: bool = False,
+    ) -> None:
+        self.model = model
+        self.nv = model.nv
+        self.gate = float(chi2.ppf(gate_probability, 3))
+        self.lost_frames = lost_frames
+        self.reacquire_after_s = reacquire_after_s
+        self.variance = model.marker_std**2
+        self.psd = np.ascontiguousarray(model.jerk_psd, dtype=float)
+        self.history = History() if record else None
+        self.time: float | None = None
+        self.q = model.neutral()
+        self.va = np.zeros(2 * self.nv)  # [qd | qdd]
+        self.cov = np.zeros((3 * self.nv, 3 * self.nv))
+        self._dq = np.zeros(self.nv)
+        self._q_std = np.full(self.nv, np.inf)
+        self._frame_shape = (model.n_markers, 3)
+        self._bounded = bool(np.isfinite(model.lower).any() or np.isfinite(model.upper).any())
+        self._last_update: float | None = None
+        self._bad_frames = 0
+
+    @property
+    def initialized(self) -> bool:
+        """True once a frame with visible markers has started the track."""
+        return self.time is not None
+
+    # public API ------------------------------------------------------------------------------
+
+    def step(self, t: float, frame: npt.ArrayLike) -> Estimate:
+        """Predict to time t [s], then update with the marker frame (M, 3) [m], NaN = missing."""
+        frame = np.asarray(frame, dtype=float)
+        if frame.shape != self._frame_shape:
+            raise TrackingError(f"frame at t={t} s has shape {frame.shape}, expected {self._frame_shape}")
+        if not self.initialized or self._lost(t):
+            if np.isinf(frame).any():
+                raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
+            return self._restart(t, frame)
+        record = self.history is not None
+        dt = self._predict_to(t)
+        if record:  # the smoother needs the prediction as it was before the update
+            prior = (self.q.copy(), self.va.copy(), self.cov.copy())
+        positions, jac = self.model.kinematics(self.q)
+        m = self.model.n_markers
+        used, gated, q_std = np.empty(m, np.bool_), np.empty(m, np.bool_), np.empty(self.nv)
+        nis, n_used, n_gated = gated_update(
+            self.cov, self.va, jac, frame, positions, self.variance, self.gate, self._dq, used, gated, q_std
+        )
+        if n_used < 0:
+            raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
+        self._q_std = q_std
+        if n_used:
+            self.q = self.model.integrate(self.q, self._dq)
+            if self._bounded:
+                self.model.clip(self.q)
+            self._last_update = t
+        self._bad_frames = self._bad_frames + 1 if n_gated > n_used and n_gated + n_used >= 2 else 0
+        if record:
+            self._record(t, dt, *prior, restart=False)
+        return self._estimate(t, q_std, used, gated, nis, n_used)
+
+    def predict(self, t: float) -> Estimate:
+        """Predict to time t [s] with no measurement (for output between frames)."""
+        if not self.initialized:
+            raise TrackingError("predict() before the first frame: call step(t, frame) first")
+        self._predict_to(t)
+        none = np.zeros(self.model.n_markers, dtype=np.bool_)
+        return self._estimate(t, self._q_std.copy(), none, none)
+
+    # internals -------------------------------------------------------------------------------
+
+    def _predict_to(self, t: float) -> float:
+        """Move mean and covariance to time t [s]; returns the step dt [s]."""
+        dt = t - self.time  # type: ignore[operator]
+        if dt < 0:
+            raise TrackingError(f"time goes backwards: {t} s after {self.time} s; give frames in time order")
+        if dt > 0:
+            self._q_std = np.empty(self.nv)  # a fresh array: earlier estimates keep theirs
+            dq = predict_state(self.va, self.cov, dt, self.psd, self._q_std)
+            self.q = self.model.integrate(self.q, dq)
+            self.time = t
+        return dt
+
+    def _lost(self, t: float) -> bool:
+        gap = self._last_update is None or t - self._last_update > self.reacquire_after_s
+        return gap or self._bad_frames >= self.lost_frames
+
+    def _restart(self, t: float, frame: Array) -> Estimate:
+        """(Re)start the track at the IK pose of this frame; velocities zero, wide covariance."""
+        if self.time is not None and t < self.time:
+            raise TrackingError(f"time goes backwards: {t} s after {self.time} s; give frames in time order")
+        visible = ~np.isnan(frame).any(axis=1)
+        if not visible.any():
+            if self.initialized:
+                return self.predict(t)
+            return self._estimate(t, self._q_std.copy(), visible, visible)
+        seeds = [None] if not self.initialized else [self.q, None]
+        fits = [solve_ik(self.model, frame, q0=seed) for seed in seeds]
+        fit = min(fits, key=lambda f: f.rms_m)
+        self.q = fit.q
+        self.va[:] = 0.0
+        self.cov = self._initial_covariance(fit.q, visible)
+        self.time = t
+        self._last_update = t
+        self._bad_frames = 0
+        self._q_std = np.sqrt(np.diag(self.cov)[: self.nv])
+        if self.history is not None:
+            dt = 0.0 if not self.history.time else t - self.history.time[-1]
+            self._record(t, dt, self.q.copy(), self.va.copy(), self.cov.copy(), restart=True)
+        return self._estimate(t, self._q_std.copy(), visible, np.zeros_like(visible), reacquired=True)
+
+    def _initial_covariance(self, q: Array, visible: npt.NDArray[np.bool_]) -> Array:
+        """q block from the IK's information (plus a 1-unit prior); qd, qdd from the jerk noise over 0.1 s."""
+        nv = self.nv
+        _, jac = self.model.kinematics(q)
+        j = jac[visible].reshape(-1, nv) / np.repeat(self.model.marker_std[visible], 3)[:, None]
+        cov = np.zeros((3 * nv, 3 * nv))
+        cov[:nv, :nv] = np.linalg.inv(j.T @ j + np.eye(nv))
+        _, qn = jerk_transition(INITIAL_MOTION_S)
+        cov[nv : 2 * nv, nv : 2 * nv] = np.diag(self.psd * qn[1, 1])
+        cov[2 * nv :, 2 * nv :] = np.diag(self.psd * qn[2, 2])
+        return cov
+
+    def _estimate(self, t: float, q_std: Array, used, gated, nis: float = 0.0, n_used: int = 0, reacquired: bool = False) -> Estimate:
+        nv = self.nv
+        return Estimate(t, self.q, self.va[:nv].copy(), self.va[nv:].copy(), q_std, nis, 3 * n_used, used, gated, reacquired)
+
+    def _record(self, t: float, dt: float, q_pred, va_pred, cov_pred, restart: bool) -> None:
+        h = self.history
+        h.time.append(t)
+        h.dt.append(dt)
+        h.q_pred.append(q_pred)
+        h.va_pred.append(va_pred)
+        h.cov_pred.append(cov_pred)
+        h.q_filt.append(self.q.copy())
+        h.va_filt.append(self.va.copy())
+        h.cov_filt.append(self.cov.copy())
+        h.restart.append(restart)
