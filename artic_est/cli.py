@@ -197,6 +197,82 @@ def run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+# track ------------------------------------------------------------------------------------------
+
+EMBEDDED_DEMO = {"seconds": 10.0, "rate": 480.0, "noise": 0.003, "occlusion": 0.1, "seed": 0}
+
+
+def _track_arguments(parser: argparse.ArgumentParser) -> None:
+    add_model_arguments(parser)
+    flag = parser.add_argument
+    flag("--markers", metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz); without it: a simulated recording "
+         "(10 s, 480 Hz, 3 mm noise, 10 %% occlusion) tracked against its truth")
+    flag("--out", default="angles.csv", metavar="FILE", help="angles .csv or .npz (default angles.csv)")
+    flag("--smooth", action="store_true", help="write the RTS-smoothed estimates (offline)")
+    flag("--degrees", action="store_true", help="angles and their stds in degrees (default rad)")
+    flag("--output-hz", type=float, metavar="HZ", help="one row per 1/HZ s (default: one row per marker frame)")
+
+
+def progress_bar(label: str) -> Callable[[int, int], None]:
+    """A one-line progress display on stderr."""
+
+    def show(done: int, total: int) -> None:
+        if total >= 5000:
+            end = "\n" if done >= total else ""
+            print(f"\r{label} {done}/{total} frames ({100 * done / total:3.0f} %)", end=end, file=sys.stderr, flush=True)
+
+    return show
+
+
+def print_track_summary(model: MarkerModel, track, errors: np.ndarray | None) -> None:
+    """Per tangent coordinate: RMSE and 2-sigma coverage against a truth (degrees or mm), and the speed."""
+    used = track.used.sum(axis=1)
+    gated = int(track.gated.sum())
+    print(f"{len(track)} rows, {track.us_per_frame:.1f} µs per marker frame (filter), "
+          f"{used.mean():.1f} of {model.n_markers} markers used on average, {gated} marker samples gated")
+    if errors is None:
+        return
+    settled = slice(min(len(track) // 10, 480), None)  # skip the first second of convergence
+    print(f"{'coordinate':<16} {'RMSE':>8} {'unit':<4} {'2σ coverage':>12}")
+    for k, name in enumerate(model.tangent_names):
+        kind = model.config.urdf_info.joints[name].type if name in model.joint_names else name
+        linear = kind == "prismatic" or name in ("base_x", "base_y", "base_z")
+        scale, unit = (1000.0, "mm") if linear else (np.degrees(1.0), "deg")
+        e = errors[settled, k]
+        rmse = np.sqrt(np.mean(e**2)) * scale
+        coverage = np.mean(np.abs(e) <= 2 * track.q_std[settled, k])
+        print(f"{name:<16} {rmse:8.2f} {unit:<4} {coverage:12.3f}")
+
+
+@command("track", "estimate joint angles from markers (the main job)", _track_arguments)
+def run_track(args: argparse.Namespace) -> int:
+    import os
+
+    from .angles_io import write_angles
+    from .sources.files import check_scale, read_markers
+    from .sources.sim import read_truth, simulate, truth_path
+    from .tracking import track_recording, tracking_errors
+
+    model = load_model(args)
+    truth = None
+    if args.markers:
+        data = read_markers(args.markers, names=model.marker_names)
+        check_scale(data, model.size_m, args.markers)
+        if os.path.isfile(truth_path(args.markers)):
+            truth = read_truth(truth_path(args.markers))
+    else:
+        data, truth = simulate(model, **EMBEDDED_DEMO)
+        print(f"simulated {len(data)} frames of {model.config.name} ({model.n_markers} markers): "
+              f"{EMBEDDED_DEMO['noise'] * 1000:g} mm noise, {EMBEDDED_DEMO['occlusion']:.0%} occlusion")
+    filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"))
+    result = smoothed if smoothed is not None else filtered
+    errors = None if truth is None else tracking_errors(model, result, truth.time, truth.q)
+    print_track_summary(model, result, errors)
+    write_angles(args.out, model, result, args.degrees)
+    print(f"wrote {args.out}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of every sub-command."""
     parser = argparse.ArgumentParser(prog="artic-est", description=__doc__)

@@ -379,6 +379,12 @@ class MarkerModel:
             out[n] = np.arctan2(q[i + 1], q[i]) if joint.nq == 2 else q[i]
         return out
 
+    @property
+    def tangent_names(self) -> tuple[str, ...]:
+        """Name of each tangent coordinate (nv,): base_x..base_rz for a floating base, then the joints."""
+        base = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz") if self.floating else ()
+        return base + self.joint_names
+
     def joint_tangent_index(self, name: str) -> int:
         """Index in the tangent space (nv,) of a tracked joint."""
         return self.pin_model.joints[self.pin_model.getJointId(name)].idx_v

@@ -1,0 +1,165 @@
+"""Tracking a whole recording: the filter over every frame, optional output grid, optional smoothing."""
+
+from __future__ import annotations
+
+import time as wallclock
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from .ekf import Estimate, JerkEKF
+from .errors import TrackingError
+from .kernels import predict_state
+from .model import MarkerModel
+from .smoother import Smoothed, rts_smooth
+from .sources.base import MarkerData
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Track:
+    """Estimates over a recording, one row per output time.
+
+    Attributes:
+        time: (K,) [s].
+        q: (K, nq) configurations.
+        qd, qdd: (K, nv) tangent velocity and acceleration.
+        q_std: (K, nv) std of q per tangent coordinate.
+        nis: (K,) normalised innovation squared (0 where no update).
+        dof: (K,) its degrees of freedom.
+        used, gated: (K, M) markers used / rejected by the gate.
+        us_per_frame: Mean filter time per marker frame [µs] (predictions and update).
+    """
+
+    time: Array
+    q: Array
+    qd: Array
+    qdd: Array
+    q_std: Array
+    nis: Array
+    dof: npt.NDArray[np.int64]
+    used: npt.NDArray[np.bool_]
+    gated: npt.NDArray[np.bool_]
+    us_per_frame: float = float("nan")
+
+    def __len__(self) -> int:
+        return len(self.time)
+
+    @classmethod
+    def from_estimates(cls, estimates: Sequence[Estimate], us_per_frame: float = float("nan")) -> "Track":
+        """Stack a list of filter Estimates."""
+        if not estimates:
+            raise TrackingError("no estimates: the recording has no frame")
+        return cls(
+            time=np.array([e.time for e in estimates]),
+            q=np.array([e.q for e in estimates]),
+            qd=np.array([e.qd for e in estimates]),
+            qdd=np.array([e.qdd for e in estimates]),
+            q_std=np.array([e.q_std for e in estimates]),
+            nis=np.array([e.nis for e in estimates]),
+            dof=np.array([e.dof for e in estimates]),
+            used=np.array([e.used for e in estimates]),
+            gated=np.array([e.gated for e in estimates]),
+            us_per_frame=us_per_frame,
+        )
+
+
+def output_times(times: Array, output_hz: float) -> Array:
+    """A regular grid at output_hz [Hz] spanning the recording's times [s]."""
+    if not output_hz > 0:
+        raise TrackingError(f"--output-hz: {output_hz} is not a positive rate in Hz")
+    n = int(np.floor((times[-1] - times[0]) * output_hz + 1e-9)) + 1
+    return times[0] + np.arange(n) / output_hz
+
+
+def filter_recording(
+    model: MarkerModel,
+    data: MarkerData,
+    output_hz: float | None = None,
+    record: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+    **ekf_options,
+) -> tuple[Track, JerkEKF]:
+    """Run the JerkEKF over every frame of `data` (markers in model order).
+
+    Rows are the frames, or with output_hz a regular grid (the filter predicts to each grid time
+    between frames, as a controller reading it at that rate would see it).
+    """
+    if data.markers.shape[1] != model.n_markers:
+        raise TrackingError(f"markers have {data.markers.shape[1]} columns, the model {model.n_markers}; match them by label first")
+    if len(data) == 0:
+        raise TrackingError("the recording has no frame")
+    ekf = JerkEKF(model, record=record, **ekf_options)
+    grid = None if output_hz is None else output_times(data.times, output_hz)
+    estimates: list[Estimate] = []
+    g = 0
+    start = wallclock.perf_counter()
+    for k, (t, frame) in enumerate(data):
+        if grid is not None:
+            while g < len(grid) and grid[g] < t:
+                if ekf.initialized:
+                    estimates.append(ekf.predict(grid[g]))
+                g += 1
+            estimate = ekf.step(t, frame)
+            if g < len(grid) and grid[g] == t:
+                estimates.append(estimate)
+                g += 1
+        else:
+            estimates.append(ekf.step(t, frame))
+        if progress is not None and k % 1000 == 0:
+            progress(k, len(data))
+    elapsed = wallclock.perf_counter() - start
+    if progress is not None:
+        progress(len(data), len(data))
+    return Track.from_estimates(estimates, 1e6 * elapsed / len(data)), ekf
+
+
+def smoothed_track(model: MarkerModel, smoothed: Smoothed, filtered: Track, output_hz: float | None = None) -> Track:
+    """The smoother's states as a Track: at the update times, or propagated to an output grid."""
+    nv = model.nv
+    time, q, va, cov = smoothed.time, smoothed.q, np.hstack([smoothed.qd, smoothed.qdd]), smoothed.cov
+    if output_hz is not None:
+        grid = output_times(time, output_hz)
+        index = np.clip(np.searchsorted(time, grid, side="right") - 1, 0, len(time) - 1)
+        rows_q, rows_va, rows_std = [], [], []
+        for t, k in zip(grid, index):
+            state, p = va[k].copy(), cov[k].copy()
+            std = np.sqrt(np.diag(p)[:nv])
+            dq = predict_state(state, p, max(t - time[k], 0.0), model.jerk_psd, std)
+            rows_q.append(model.integrate(q[k], dq)), rows_va.append(state), rows_std.append(std)
+        time, q, va, q_std = grid, np.array(rows_q), np.array(rows_va), np.array(rows_std)
+        used = np.zeros((len(grid), model.n_markers), bool)
+        gated = used.copy()
+        nis, dof = np.zeros(len(grid)), np.zeros(len(grid), dtype=np.int64)
+    else:
+        q_std = smoothed.q_std
+        rows = np.searchsorted(filtered.time, time)
+        used, gated, nis, dof = filtered.used[rows], filtered.gated[rows], filtered.nis[rows], filtered.dof[rows]
+    return Track(time, q, va[:, :nv], va[:, nv:], q_std, nis, dof, used, gated, filtered.us_per_frame)
+
+
+def track_recording(
+    model: MarkerModel,
+    data: MarkerData,
+    output_hz: float | None = None,
+    smooth: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+    **ekf_options,
+) -> tuple[Track, Track | None]:
+    """Filter a recording (and smooth it): returns (filtered, smoothed or None).
+
+    With smoothing the filtered track has one row per frame and output_hz applies to the smoothed one.
+    """
+    filtered, ekf = filter_recording(model, data, None if smooth else output_hz, record=smooth, progress=progress, **ekf_options)
+    if not smooth:
+        return filtered, None
+    return filtered, smoothed_track(model, rts_smooth(model, ekf.history), filtered, output_hz)
+
+
+def tracking_errors(model: MarkerModel, track: Track, truth_time: Array, truth_q: Array) -> Array:
+    """Tangent-space error (K, nv) of the track against a truth sampled at truth_time (nearest sample)."""
+    index = np.clip(np.searchsorted(truth_time, track.time - 1e-9), 0, len(truth_time) - 1)
+    return np.array([model.difference(truth_q[i], q) for i, q in zip(index, track.q)])
