@@ -80,6 +80,15 @@ class History:
     restart: list = field(default_factory=list)
 
 
+def coupling_rows(model: MarkerModel) -> tuple[Array, Array]:
+    """The config's soft couplings q[joint] ≈ ratio · q[follows] as rows (n_c, nv) and variances (n_c,) [rad²]."""
+    rows = np.zeros((len(model.config.couplings), model.nv))
+    for k, c in enumerate(model.config.couplings):
+        rows[k, model.joint_tangent_index(c.joint)] = 1.0
+        rows[k, model.joint_tangent_index(c.follows)] -= c.ratio
+    return rows, np.array([c.std**2 for c in model.config.couplings])
+
+
 class JerkEKF:
     """Jerk-model EKF tracking `model`'s configuration from marker frames.
 
@@ -120,6 +129,9 @@ class JerkEKF:
         self._bounded = bool(np.isfinite(model.lower).any() or np.isfinite(model.upper).any())
         self._last_update: float | None = None
         self._bad_frames = 0
+        self._coupling, self._coupling_variance = coupling_rows(model)
+        self._no_coupling = np.zeros(0)
+        self._zero = model.neutral()
 
     @property
     def initialized(self) -> bool:
@@ -144,8 +156,10 @@ class JerkEKF:
         positions, jac = self.model.kinematics(self.q)
         m = self.model.n_markers
         used, gated, q_std = np.empty(m, np.bool_), np.empty(m, np.bool_), np.empty(self.nv)
+        coupling_residual = -(self._coupling @ self.model.difference(self._zero, self.q)) if len(self._coupling) else self._no_coupling
         nis, n_used, n_gated = gated_update(
-            self.cov, self.va, jac, frame, positions, self.variance, self.gate, self._dq, used, gated, q_std
+            self.cov, self.va, jac, frame, positions, self.variance, self.gate,
+            self._coupling, coupling_residual, self._coupling_variance, self._dq, used, gated, q_std,
         )
         if n_used < 0:
             raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
@@ -158,7 +172,7 @@ class JerkEKF:
         self._bad_frames = self._bad_frames + 1 if n_gated > n_used and n_gated + n_used >= 2 else 0
         if record:
             self._record(t, dt, *prior, restart=False)
-        return self._estimate(t, q_std, used, gated, nis, n_used)
+        return self._estimate(t, q_std, used, gated, nis, n_used, len(self._coupling) if n_used else 0)
 
     def predict(self, t: float) -> Estimate:
         """Predict to time t [s] with no measurement (for output between frames)."""
@@ -216,15 +230,18 @@ class JerkEKF:
         _, jac = self.model.kinematics(q)
         j = jac[visible].reshape(-1, nv) / np.repeat(self.model.marker_std[visible], 3)[:, None]
         cov = np.zeros((3 * nv, 3 * nv))
-        cov[:nv, :nv] = np.linalg.inv(j.T @ j + np.eye(nv))
+        information_inverse = np.linalg.inv(j.T @ j + np.eye(nv))
+        cov[:nv, :nv] = 0.5 * (information_inverse + information_inverse.T)
         _, qn = jerk_transition(INITIAL_MOTION_S)
         cov[nv : 2 * nv, nv : 2 * nv] = np.diag(self.psd * qn[1, 1])
         cov[2 * nv :, 2 * nv :] = np.diag(self.psd * qn[2, 2])
         return cov
 
-    def _estimate(self, t: float, q_std: Array, used, gated, nis: float = 0.0, n_used: int = 0, reacquired: bool = False) -> Estimate:
+    def _estimate(
+        self, t: float, q_std: Array, used, gated, nis: float = 0.0, n_used: int = 0, n_coupled: int = 0, reacquired: bool = False
+    ) -> Estimate:
         nv = self.nv
-        return Estimate(t, self.q, self.va[:nv].copy(), self.va[nv:].copy(), q_std, nis, 3 * n_used, used, gated, reacquired)
+        return Estimate(t, self.q, self.va[:nv].copy(), self.va[nv:].copy(), q_std, nis, 3 * n_used + n_coupled, used, gated, reacquired)
 
     def _record(self, t: float, dt: float, q_pred, va_pred, cov_pred, restart: bool) -> None:
         h = self.history

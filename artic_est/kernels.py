@@ -186,6 +186,9 @@ def gated_update(
     positions: np.ndarray,
     variance: np.ndarray,
     gate: float,
+    coupling: np.ndarray,
+    coupling_residual: np.ndarray,
+    coupling_variance: np.ndarray,
     dq: np.ndarray,
     used: np.ndarray,
     gated: np.ndarray,
@@ -207,6 +210,8 @@ def gated_update(
         positions: Predicted positions (M, 3) [m].
         variance: Marker noise variance (M,) [m²].
         gate: Chi-square threshold (3 dof) on the squared Mahalanobis distance.
+        coupling: Soft linear priors on q, rows c (n_c, nv): c δq ≈ coupling_residual (n_c,)
+            with variance (n_c,); applied with the markers (never alone), counted in the NIS.
         dq: Output correction of q (nv,), to apply with pin.integrate.
         used, gated: Output masks (M,).
         q_std: Output std of q after the update (nv,).
@@ -269,6 +274,14 @@ def gated_update(
         for k in range(nv):
             q_std[k] = np.sqrt(cov[k, k])
         return 0.0, 0, n_gated
+    for j in range(coupling.shape[0]):
+        w = 1.0 / coupling_variance[j]
+        rr += coupling_residual[j] * coupling_residual[j] * w
+        for a in range(nv):
+            ca = coupling[j, a] * w
+            eta[a] += ca * coupling_residual[j]
+            for b in range(a, nv):
+                lam[a, b] += ca * coupling[j, b]
     for a in range(nv):
         for b in range(a):
             lam[a, b] = lam[b, a]

@@ -152,6 +152,10 @@ class MarkerModel:
         self.p = self.params.values.copy()
         self.set_params(self.params.values if values is None else values)
 
+    def __reduce__(self):
+        """Copies and pickles rebuild the model: the fast path views Pinocchio's memory in place."""
+        return (self.__class__, (self.config, self.p.copy()))
+
     # construction ---------------------------------------------------------------------------
 
     @classmethod

@@ -117,3 +117,17 @@ def test_floating_base_is_a_free_flyer_named_base():
     assert model.pin_model.names[1] == "base"
     assert model.nq == 7 + 4 and model.nv == 6 + 3
     assert len(model.params.names[model.params.base]) == 0
+
+
+def test_copies_and_pickles_compute_their_own_kinematics(model_path):
+    """Regression: a deep copy once read the original's stale joint placements."""
+    import copy
+    import pickle
+
+    model = MarkerModel.from_yaml(model_path)
+    q, p = _random_state(model, 7)
+    model.set_params(p)
+    expected = model.positions(q)
+    for twin in (copy.deepcopy(model), pickle.loads(pickle.dumps(model))):
+        model.kinematics(model.neutral())  # move the original elsewhere
+        assert_close(twin.positions(q), expected, atol=1e-12)

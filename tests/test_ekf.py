@@ -1,0 +1,292 @@
+"""JerkEKF and RTS smoother on simulated recordings with known truth."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from artic_est.ekf import JerkEKF
+from artic_est.errors import TrackingError
+from artic_est.kernels import gated_update, jerk_transition, predict_covariance
+from artic_est.model import MarkerModel
+from artic_est.smoother import transition_matrix
+from artic_est.sources.base import MarkerData
+from artic_est.sources.sim import simulate
+from artic_est.tracking import filter_recording, track_recording, tracking_errors
+from conftest import CHAIN_FLOATING, INDEX_FINGER, assert_close
+
+SETTLE_S = 0.5  # convergence time skipped before scoring
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+@pytest.fixture(scope="module")
+def recording(finger):
+    return simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=3)
+
+
+def _scores(model, track, truth, start_s=SETTLE_S, end_s=np.inf):
+    errors = tracking_errors(model, track, truth.time, truth.q)
+    window = (track.time >= start_s) & (track.time <= end_s)
+    rmse = np.sqrt(np.mean(errors[window] ** 2, axis=0))
+    coverage = np.mean(np.abs(errors[window]) <= 2 * track.q_std[window], axis=0)
+    return rmse, coverage
+
+
+# kernels against textbook algebra --------------------------------------------------------------
+
+
+def _random_spd(rng, n):
+    a = rng.normal(size=(n, n))
+    return a @ a.T + n * np.eye(n)
+
+
+def test_prediction_kernel_equals_dense_f_p_ft_plus_q():
+    rng = np.random.default_rng(0)
+    nv, dt = 5, 0.0021
+    psd = rng.uniform(1.0, 1e4, nv)
+    cov = _random_spd(rng, 3 * nv) * 1e-3
+    f = transition_matrix(dt, nv)
+    _, qn = jerk_transition(dt)
+    q = np.kron(qn, np.diag(psd))
+    expected = f @ cov @ f.T + q
+    predict_covariance(cov, dt, psd)
+    assert_close(cov, expected, atol=1e-12, rtol=1e-10)
+
+
+def test_two_short_predictions_compose_into_one_long_one():
+    rng = np.random.default_rng(1)
+    nv = 4
+    psd = rng.uniform(10.0, 1e4, nv)
+    cov = _random_spd(rng, 3 * nv) * 1e-3
+    split = cov.copy()
+    predict_covariance(split, 0.001, psd)
+    predict_covariance(split, 0.00108, psd)
+    predict_covariance(cov, 0.00208, psd)
+    assert_close(split, cov, atol=1e-12, rtol=1e-9)
+
+
+def test_update_kernel_equals_joseph_form_kalman_update():
+    """The information-form update on the q block equals the textbook EKF update with full S."""
+    rng = np.random.default_rng(2)
+    nv, m = 4, 6
+    cov = _random_spd(rng, 3 * nv) * 1e-3
+    jac = rng.normal(size=(m, 3, nv)) * 0.05
+    residual = rng.normal(size=(m, 3)) * 0.002
+    residual[2] = np.nan  # one missing marker: its rows dropped
+    variance = np.full(m, 0.003**2)
+    # textbook: H = [J, 0, 0] on the visible markers, Joseph form
+    visible = ~np.isnan(residual[:, 0])
+    h = np.zeros((3 * visible.sum(), 3 * nv))
+    h[:, :nv] = jac[visible].reshape(-1, nv)
+    r_mat = np.diag(np.repeat(variance[visible], 3))
+    s = h @ cov @ h.T + r_mat
+    gain = cov @ h.T @ np.linalg.inv(s)
+    z = residual[visible].reshape(-1)
+    i_kh = np.eye(3 * nv) - gain @ h
+    expected_cov = i_kh @ cov @ i_kh.T + gain @ r_mat @ gain.T
+    expected_dx = gain @ z
+    expected_nis = z @ np.linalg.solve(s, z)
+
+    va = np.zeros(2 * nv)
+    dq, used, gated, q_std = np.zeros(nv), np.zeros(m, bool), np.zeros(m, bool), np.zeros(nv)
+    frame, positions = np.nan_to_num(residual, nan=0.0), np.zeros((m, 3))
+    frame[2] = np.nan
+    empty = np.zeros((0, nv))
+    nis, n_used, n_gated = gated_update(cov, va, jac, frame, positions, variance, 1e9, empty, np.zeros(0), np.zeros(0), dq, used, gated, q_std)
+    assert (n_used, n_gated) == (5, 0) and used.tolist() == visible.tolist()
+    assert_close(np.r_[dq, va], expected_dx, atol=1e-12)
+    assert_close(cov, expected_cov, atol=1e-12)
+    assert nis == pytest.approx(expected_nis, rel=1e-9)
+    assert_close(q_std, np.sqrt(np.diag(expected_cov)[:nv]), atol=1e-12)
+
+
+# the filter on simulated recordings ------------------------------------------------------------
+
+
+def test_rmse_and_two_sigma_coverage_on_the_reference_finger(finger, recording):
+    data, truth = recording
+    track, _ = filter_recording(finger, data)
+    rmse, coverage = _scores(finger, track, truth)
+    assert np.all(rmse < np.radians([2.0, 2.0, 5.0, 9.0])), np.degrees(rmse)
+    assert np.all((coverage >= 0.85) & (coverage <= 0.99)), coverage
+    assert rmse[0] < rmse[3]  # MCP (five markers) better than DIP (one)
+
+
+def test_nis_is_chi_square_consistent(finger, recording):
+    data, _ = recording
+    track, _ = filter_recording(finger, data)
+    settled = track.time > SETTLE_S
+    ratio = track.nis[settled].sum() / track.dof[settled].sum()
+    assert 0.9 < ratio < 1.1
+
+
+def test_update_with_every_marker_missing_equals_a_pure_prediction(finger, recording):
+    data, _ = recording
+    ekf = JerkEKF(finger)
+    for t, frame in list(data)[:100]:
+        ekf.step(t, frame)
+    twin = copy.deepcopy(ekf)
+    t = ekf.time + 1 / 480
+    updated = ekf.step(t, np.full((finger.n_markers, 3), np.nan))
+    predicted = twin.predict(t)
+    assert_close(updated.q, predicted.q, atol=0)
+    assert_close(ekf.va, twin.va, atol=0)
+    assert_close(ekf.cov, twin.cov, atol=0)
+    assert updated.dof == 0 and not updated.used.any()
+
+
+def test_covariance_stays_symmetric_positive_definite_over_1e5_steps(finger):
+    data, _ = simulate(finger, seconds=1e5 / 480, rate=480.0, occlusion=0.2, bursts=2.0, burst_s=0.3, seed=5)
+    ekf = JerkEKF(finger)
+    for k, (t, frame) in enumerate(data):
+        ekf.step(t, frame)
+        if k % 5000 == 0:
+            assert np.array_equal(ekf.cov, ekf.cov.T)
+            np.linalg.cholesky(ekf.cov)
+    assert np.array_equal(ekf.cov, ekf.cov.T)
+    assert np.linalg.eigvalsh(ekf.cov).min() > 0
+
+
+def test_recovers_within_0_3_s_after_a_half_second_total_occlusion(finger):
+    data, truth = simulate(finger, seconds=5.0, rate=480.0, noise=0.003, occlusion=0.1, seed=7)
+    markers = data.markers.copy()
+    markers[(data.times >= 3.0) & (data.times < 3.5)] = np.nan
+    track, _ = filter_recording(finger, MarkerData(data.times, markers, data.labels, data.rate))
+    nominal, _ = _scores(finger, track, truth, SETTLE_S, 3.0)
+    after, _ = _scores(finger, track, truth, 3.7, 3.8)
+    assert np.sqrt(np.mean(after**2)) < 2 * np.sqrt(np.mean(nominal**2))
+
+
+def test_a_marker_thrown_3_cm_is_gated_and_moves_nothing(finger, recording):
+    data, truth = recording
+    ekf = JerkEKF(finger)
+    frames = list(data)
+    for t, frame in frames[:960]:
+        ekf.step(t, frame)
+    t, frame = frames[960]
+    frame = truth.markers_clean[960] + 0.0  # all visible
+    thrown = frame.copy()
+    thrown[3] += np.array([0.0, 0.03, 0.0])
+    clean, without = copy.deepcopy(ekf), copy.deepcopy(ekf)
+    est = ekf.step(t, thrown)
+    reference = clean.step(t, frame)
+    missing = frame.copy()
+    missing[3] = np.nan
+    skipped = without.step(t, missing)
+    assert est.gated[3] and not est.used[3] and est.used.sum() == 6
+    assert_close(est.q, skipped.q, atol=1e-12)  # exactly as if the marker were not there
+    assert np.all(np.abs(finger.difference(reference.q, est.q)) <= 2 * reference.q_std)
+
+
+def test_label_swaps_and_outliers_are_gated(finger):
+    data, truth = simulate(finger, seconds=4.0, rate=480.0, occlusion=0.05, outliers=0.01, swaps=1.0, seed=11)
+    track, _ = filter_recording(finger, data)
+    bad = truth.outliers | truth.swapped
+    settled = track.time > SETTLE_S
+    caught = track.gated[settled][bad[settled]].mean()
+    assert caught > 0.9
+    rmse, coverage = _scores(finger, track, truth)
+    assert np.all(rmse < np.radians([2.5, 2.5, 6.0, 10.0])), np.degrees(rmse)
+
+
+def test_reacquires_by_ik_after_the_pose_jumps(finger):
+    """A jump no motion model explains (two recordings spliced): the track is lost, then re-acquired."""
+    first, truth1 = simulate(finger, seconds=2.0, noise=0.002, seed=1)
+    second, truth2 = simulate(finger, seconds=2.0, noise=0.002, seed=2)
+    times = np.r_[first.times, second.times + 2.0 + 1 / 480]
+    markers = np.concatenate([first.markers, second.markers])
+    ekf = JerkEKF(finger)
+    estimates = [ekf.step(t, f) for t, f in zip(times, markers)]
+    assert any(e.reacquired for e in estimates[len(first.times) + 1 :])
+    tail = [finger.difference(truth2.q[k], estimates[len(first.times) + k].q) for k in range(480, 960)]
+    assert np.sqrt(np.mean(np.square(tail))) < np.radians(5.0)
+
+
+def test_estimates_stay_inside_the_joint_limits(finger):
+    data, _ = simulate(finger, seconds=3.0, noise=0.006, occlusion=0.3, speed=2.0, seed=4)
+    track, _ = filter_recording(finger, data)
+    assert np.all(track.q >= finger.lower - 1e-12) and np.all(track.q <= finger.upper + 1e-12)
+
+
+def test_smoother_beats_the_filter(finger, recording):
+    data, truth = recording
+    filtered, smoothed = track_recording(finger, data, smooth=True)
+    rmse_f, _ = _scores(finger, filtered, truth)
+    rmse_s, coverage_s = _scores(finger, smoothed, truth)
+    assert np.all(rmse_s < 0.8 * rmse_f), (np.degrees(rmse_s), np.degrees(rmse_f))
+    # the smoother leans on the motion model over longer windows: its bands are a little optimistic
+    assert np.all((coverage_s >= 0.75) & (coverage_s <= 0.999)), coverage_s
+
+
+def test_output_grid_at_the_prediction_rate(finger, recording):
+    data, truth = recording
+    track, _ = filter_recording(finger, data, output_hz=1000.0)
+    assert_close(np.diff(track.time), np.full(len(track) - 1, 1e-3), atol=1e-9)
+    rmse, _ = _scores(finger, track, truth)
+    assert np.all(rmse < np.radians([2.0, 2.0, 5.0, 9.0]))
+
+
+def test_a_floating_base_model_tracks():
+    model = MarkerModel.from_yaml(CHAIN_FLOATING)
+    data, truth = simulate(model, seconds=4.0, rate=240.0, noise=0.002, occlusion=0.1, seed=2)
+    track, _ = filter_recording(model, data)
+    rmse, coverage = _scores(model, track, truth)
+    assert np.all(rmse[:3] < 0.003) and np.all(rmse[3:6] < np.radians(3.0)), rmse
+    assert np.all(coverage > 0.8), coverage
+
+
+def test_coupling_pulls_the_follower_toward_its_ratio(finger, recording):
+    from dataclasses import replace
+
+    from artic_est.config import CouplingConfig
+
+    data, _ = recording
+    coupled = MarkerModel(replace(finger.config, couplings=(CouplingConfig("dip_flex", "pip_flex", 2 / 3, 0.01),)))
+    free_track, _ = filter_recording(finger, data)
+    coupled_track, _ = filter_recording(coupled, data)
+    pip, dip = coupled.joint_tangent_index("pip_flex"), coupled.joint_tangent_index("dip_flex")
+    gap = lambda track: np.mean(np.abs(track.q[480:, dip] - 2 / 3 * track.q[480:, pip]))  # noqa: E731
+    assert gap(coupled_track) < 0.5 * gap(free_track)
+    assert np.all(coupled_track.dof[coupled_track.dof > 0] % 3 == 1)  # 3 per marker + 1 coupling
+
+
+# bad input ------------------------------------------------------------------------------------
+
+
+def test_bad_frames_are_refused_with_a_clear_error(finger, recording):
+    data, _ = recording
+    ekf = JerkEKF(finger)
+    ekf.step(0.0, data.markers[0])
+    with pytest.raises(TrackingError, match="shape"):
+        ekf.step(0.01, np.zeros((3, 3)))
+    bad = data.markers[1].copy()
+    bad[0, 0] = np.inf
+    state = copy.deepcopy(ekf.cov)
+    with pytest.raises(TrackingError, match="inf"):
+        ekf.step(0.01, bad)
+    with pytest.raises(TrackingError, match="backwards"):
+        ekf.step(-1.0, data.markers[1])
+    ekf.step(0.02, data.markers[2])  # still usable afterwards
+    assert np.isfinite(ekf.cov).all() and not np.array_equal(ekf.cov, state)
+
+
+def test_first_frames_without_markers_wait_for_data(finger, recording):
+    data, _ = recording
+    ekf = JerkEKF(finger)
+    empty = ekf.step(0.0, np.full((finger.n_markers, 3), np.nan))
+    assert not ekf.initialized and np.all(np.isinf(empty.q_std))
+    with pytest.raises(TrackingError, match="first frame"):
+        ekf.predict(0.001)
+    est = ekf.step(0.002, data.markers[0])
+    assert ekf.initialized and est.reacquired and np.all(np.isfinite(est.q_std))
+
+
+def test_gate_threshold_is_the_chi_square_quantile(finger):
+    assert JerkEKF(finger, gate_probability=0.99).gate == pytest.approx(chi2.ppf(0.99, 3))
