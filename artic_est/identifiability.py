@@ -74,16 +74,21 @@ def prior_decided_directions(
     qs: Array | None = None,
     visible: Array | None = None,
     threshold: float = DEFAULT_THRESHOLD,
+    information: Array | None = None,
 ) -> list[Direction]:
     """Directions of the free parameters (prior std > 0) that the data at poses qs barely sees.
 
     Without qs, poses spanning the joint limits stand in for a recording (what `check` reports).
+    `information` (P, P), when given, replaces `frame_information(model, model.p, qs, visible)`
+    (calibration passes the one it has, robust weights included).
     """
     qs = spanning_poses(model) if qs is None else qs
     free = np.flatnonzero(model.params.std > 0)
     if free.size == 0:
         return []
-    info = frame_information(model, model.p, qs, visible)[np.ix_(free, free)]
+    if information is None:
+        information = frame_information(model, model.p, qs, visible)
+    info = information[np.ix_(free, free)]
     scale = model.params.std[free]
     ratios, vectors = np.linalg.eigh(scale[:, None] * info * scale[None, :])
     directions = []

@@ -177,6 +177,108 @@ def _mahalanobis3(s: np.ndarray, r: np.ndarray) -> float:
     return y0 * y0 + y1 * y1 + y2 * y2
 
 
+BLAS_MIN_NV = 10  # from this many tangent coordinates up, BLAS products beat explicit loops
+
+
+@_jit
+def _update_blas(
+    cov: np.ndarray,
+    va: np.ndarray,
+    jac: np.ndarray,
+    residual: np.ndarray,
+    variance: np.ndarray,
+    gate: float,
+    coupling: np.ndarray,
+    coupling_residual: np.ndarray,
+    coupling_variance: np.ndarray,
+    dq: np.ndarray,
+    used: np.ndarray,
+    gated: np.ndarray,
+    q_std: np.ndarray,
+) -> tuple[float, int, int]:
+    """`gated_update` for larger models: the same algebra with matrix products handed to BLAS."""
+    n_markers, _, nv = jac.shape
+    visible = np.zeros(n_markers, np.bool_)
+    for i in range(n_markers):
+        used[i] = False
+        gated[i] = False
+        visible[i] = not (np.isnan(residual[i, 0]) or np.isnan(residual[i, 1]) or np.isnan(residual[i, 2]))
+    index = np.flatnonzero(visible)
+    n_visible = index.shape[0]
+    jv = np.empty((3 * n_visible, nv))
+    for a in range(n_visible):
+        for r in range(3):
+            jv[3 * a + r] = jac[index[a], r]
+    p_qq = np.ascontiguousarray(cov[:nv, :nv])
+    t = jv @ p_qq  # (3 m, nv)
+    s = np.empty((3, 3))
+    keep = np.zeros(n_visible, np.bool_)
+    n_gated = 0
+    for a in range(n_visible):
+        i = index[a]
+        for r in range(3):
+            for c in range(r + 1):
+                acc = 0.0
+                for k in range(nv):
+                    acc += t[3 * a + r, k] * jv[3 * a + c, k]
+                s[r, c] = acc
+                s[c, r] = acc
+            s[r, r] += variance[i]
+        if _mahalanobis3(s, residual[i]) > gate:
+            gated[i] = True
+            n_gated += 1
+        else:
+            used[i] = True
+            keep[a] = True
+    n_used = int(keep.sum())
+    if n_used == 0:
+        dq[:] = 0.0
+        for k in range(nv):
+            q_std[k] = np.sqrt(cov[k, k])
+        return 0.0, 0, n_gated
+    n_c = coupling.shape[0]
+    rows = 3 * n_used + n_c
+    ju = np.empty((rows, nv))  # whitened Jacobian of the used markers and couplings
+    ru = np.empty(rows)
+    row = 0
+    for a in range(n_visible):
+        if keep[a]:
+            sd = np.sqrt(variance[index[a]])
+            for r in range(3):
+                ju[row] = jv[3 * a + r] / sd
+                ru[row] = residual[index[a], r] / sd
+                row += 1
+    for j in range(n_c):
+        sd = np.sqrt(coupling_variance[j])
+        ju[row] = coupling[j] / sd
+        ru[row] = coupling_residual[j] / sd
+        row += 1
+    lam = ju.T @ ju
+    eta = ju.T @ ru
+    rhs = np.empty((nv, nv + 1))
+    rhs[:, :nv] = lam
+    rhs[:, nv] = eta
+    sol = np.linalg.solve(np.eye(nv) + lam @ p_qq, rhs)  # [G Λ | G η]
+    a_mat = np.ascontiguousarray(cov[:, :nv])
+    g_eta = np.ascontiguousarray(sol[:, nv])
+    dx = a_mat @ g_eta
+    nis = ru @ ru - eta @ dx[:nv]
+    n_mat = a_mat @ np.ascontiguousarray(sol[:, :nv])
+    cov -= n_mat @ a_mat.T
+    n = cov.shape[0]
+    for r in range(n):
+        for c in range(r + 1, n):
+            value = 0.5 * (cov[r, c] + cov[c, r])
+            cov[r, c] = value
+            cov[c, r] = value
+    for k in range(nv):
+        dq[k] = dx[k]
+        q_std[k] = np.sqrt(cov[k, k])
+    for k in range(2 * nv):
+        va[k] += dx[nv + k]
+    return nis, n_used, n_gated
+
+
 @_jit
 def gated_update(
     cov: np.ndarray,
@@ -221,12 +323,16 @@ def gated_update(
         holds an inf (nothing is changed then).
     """
     n_markers, _, nv = jac.shape
-    n = cov.shape[0]
     for i in range(n_markers):
         for r in range(3):
             if np.isinf(frame[i, r]):
                 return 0.0, -1, 0
     residual = frame - positions
+    if nv >= BLAS_MIN_NV:
+        return _update_blas(
+            cov, va, jac, residual, variance, gate, coupling, coupling_residual, coupling_variance, dq, used, gated, q_std
+        )
+    n = cov.shape[0]
     dx = np.zeros(n)
     n_gated = 0
     lam = np.zeros((nv, nv))

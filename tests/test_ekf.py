@@ -72,23 +72,26 @@ def test_two_short_predictions_compose_into_one_long_one():
     assert_close(split, cov, atol=1e-12, rtol=1e-9)
 
 
-def test_update_kernel_equals_joseph_form_kalman_update():
+@pytest.mark.parametrize("nv", [4, 12], ids=["loops", "blas"])
+def test_update_kernel_equals_joseph_form_kalman_update(nv):
     """The information-form update on the q block equals the textbook EKF update with full S."""
     rng = np.random.default_rng(2)
-    nv, m = 4, 6
+    m = 6
     cov = _random_spd(rng, 3 * nv) * 1e-3
     jac = rng.normal(size=(m, 3, nv)) * 0.05
     residual = rng.normal(size=(m, 3)) * 0.002
     residual[2] = np.nan  # one missing marker: its rows dropped
     variance = np.full(m, 0.003**2)
-    # textbook: H = [J, 0, 0] on the visible markers, Joseph form
+    coupling, coupling_residual, coupling_variance = rng.normal(size=(1, nv)), np.array([0.01]), np.array([0.1**2])
+    # textbook: H = [J, 0, 0] on the visible markers plus the coupling row, Joseph form
     visible = ~np.isnan(residual[:, 0])
-    h = np.zeros((3 * visible.sum(), 3 * nv))
-    h[:, :nv] = jac[visible].reshape(-1, nv)
-    r_mat = np.diag(np.repeat(variance[visible], 3))
+    h = np.zeros((3 * visible.sum() + 1, 3 * nv))
+    h[:-1, :nv] = jac[visible].reshape(-1, nv)
+    h[-1, :nv] = coupling[0]
+    r_mat = np.diag(np.r_[np.repeat(variance[visible], 3), coupling_variance])
     s = h @ cov @ h.T + r_mat
     gain = cov @ h.T @ np.linalg.inv(s)
-    z = residual[visible].reshape(-1)
+    z = np.r_[residual[visible].reshape(-1), coupling_residual]
     i_kh = np.eye(3 * nv) - gain @ h
     expected_cov = i_kh @ cov @ i_kh.T + gain @ r_mat @ gain.T
     expected_dx = gain @ z
@@ -98,8 +101,9 @@ def test_update_kernel_equals_joseph_form_kalman_update():
     dq, used, gated, q_std = np.zeros(nv), np.zeros(m, bool), np.zeros(m, bool), np.zeros(nv)
     frame, positions = np.nan_to_num(residual, nan=0.0), np.zeros((m, 3))
     frame[2] = np.nan
-    empty = np.zeros((0, nv))
-    nis, n_used, n_gated = gated_update(cov, va, jac, frame, positions, variance, 1e9, empty, np.zeros(0), np.zeros(0), dq, used, gated, q_std)
+    nis, n_used, n_gated = gated_update(
+        cov, va, jac, frame, positions, variance, 1e9, coupling, coupling_residual, coupling_variance, dq, used, gated, q_std
+    )
     assert (n_used, n_gated) == (5, 0) and used.tolist() == visible.tolist()
     assert_close(np.r_[dq, va], expected_dx, atol=1e-12)
     assert_close(cov, expected_cov, atol=1e-12)
