@@ -160,6 +160,16 @@ def track_recording(
 
 
 def tracking_errors(model: MarkerModel, track: Track, truth_time: Array, truth_q: Array) -> Array:
-    """Tangent-space error (K, nv) of the track against a truth sampled at truth_time (nearest sample)."""
-    index = np.clip(np.searchsorted(truth_time, track.time - 1e-9), 0, len(truth_time) - 1)
-    return np.array([model.difference(truth_q[i], q) for i, q in zip(index, track.q)])
+    """Tangent-space error (K, nv) of the track against a truth sampled at truth_time [s].
+
+    The truth is interpolated on the manifold to each track time (clamped at the ends).
+    """
+    after = np.clip(np.searchsorted(truth_time, track.time), 1, len(truth_time) - 1)
+    before = after - 1
+    span = truth_time[after] - truth_time[before]
+    alpha = np.clip((track.time - truth_time[before]) / np.where(span > 0, span, 1.0), 0.0, 1.0)
+    errors = np.empty((len(track), model.nv))
+    for k, (i, j, a, q) in enumerate(zip(before, after, alpha, track.q)):
+        true_q = model.integrate(truth_q[i], a * model.difference(truth_q[i], truth_q[j]))
+        errors[k] = model.difference(true_q, q)
+    return errors
