@@ -1,0 +1,94 @@
+"""The paper's simulation (Fig. 4): 480 Hz markers, 1 kHz prediction, 3 mm noise, 10 % and 50 % occlusion.
+
+Per joint: RMSE [deg] and 2-sigma coverage of the filter (rows at 1 kHz) and of the RTS smoother,
+over several seeds, after 0.5 s of convergence. `--plot fig.png` draws the error norm and the
+covariance norm over time (Fig. 4's lower panels) for the first seed.
+
+Run: python benchmarks/bench_tracking.py [--seeds 5] [--seconds 10] [--plugin index_finger] [--save out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+
+from artic_est.model import MarkerModel
+from artic_est.sources.sim import simulate
+from artic_est.tracking import track_recording, tracking_errors
+
+SETTLE_S = 0.5
+
+
+def scores(model, track, truth):
+    """RMSE (nv,) [rad] and 2σ coverage (nv,) after SETTLE_S, and the per-row errors."""
+    errors = tracking_errors(model, track, truth.time, truth.q)
+    window = track.time > SETTLE_S
+    rmse = np.sqrt(np.mean(errors[window] ** 2, axis=0))
+    coverage = np.mean(np.abs(errors[window]) <= 2 * track.q_std[window], axis=0)
+    return rmse, coverage, errors
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--plugin", default="index_finger")
+    parser.add_argument("--seeds", type=int, default=5)
+    parser.add_argument("--seconds", type=float, default=10.0)
+    parser.add_argument("--occlusions", type=float, nargs="+", default=[0.1, 0.5])
+    parser.add_argument("--plot", metavar="FILE", help="error and covariance norm over time (first seed)")
+    parser.add_argument("--save", metavar="FILE", help="write the figures as JSON")
+    args = parser.parse_args()
+    model = MarkerModel.from_plugin(args.plugin)
+    results = {}
+    curves = {}
+    for occlusion in args.occlusions:
+        rows = {"filter": [], "smoother": []}
+        for seed in range(args.seeds):
+            data, truth = simulate(model, seconds=args.seconds, rate=480.0, noise=0.003, occlusion=occlusion, seed=seed)
+            filtered, _ = track_recording(model, data, output_hz=model.predict_hz)
+            _, smoothed = track_recording(model, data, smooth=True)
+            for name, track in (("filter", filtered), ("smoother", smoothed)):
+                rmse, coverage, errors = scores(model, track, truth)
+                rows[name].append((rmse, coverage))
+                if seed == 0 and name == "filter":
+                    curves[occlusion] = (track.time, np.linalg.norm(errors, axis=1), np.linalg.norm(track.q_std, axis=1))
+        results[occlusion] = {
+            name: {
+                "rmse_deg": np.degrees(np.mean([r for r, _ in values], axis=0)).tolist(),
+                "coverage": np.mean([c for _, c in values], axis=0).tolist(),
+            }
+            for name, values in rows.items()
+        }
+    names = model.tangent_names
+    print(f"{args.plugin}: {args.seeds} seeds x {args.seconds:g} s, 480 Hz markers, 3 mm noise, rows at {model.predict_hz:g} Hz\n")
+    print("| occlusion | estimator | " + " | ".join(f"{n} RMSE deg (2σ cov.)" for n in names) + " |")
+    print("|---|---|" + "---|" * len(names))
+    for occlusion, by_name in results.items():
+        for name, r in by_name.items():
+            cells = " | ".join(f"{e:.2f} ({c:.2f})" for e, c in zip(r["rmse_deg"], r["coverage"]))
+            print(f"| {occlusion:.0%} | {name} | {cells} |")
+    if args.plot:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, axes = plt.subplots(2, 1, sharex=True, figsize=(8, 5))
+        for occlusion, (time, error, std) in curves.items():
+            axes[0].plot(time, np.degrees(error), lw=0.6, label=f"{occlusion:.0%} occlusion")
+            axes[1].plot(time, np.degrees(std), lw=0.8, label=f"{occlusion:.0%} occlusion")
+        axes[0].set_ylabel("|error| [deg]")
+        axes[1].set_ylabel("|std of q| [deg]")
+        axes[1].set_xlabel("time [s]")
+        axes[0].legend()
+        fig.tight_layout()
+        fig.savefig(args.plot, dpi=120)
+        print(f"\nwrote {args.plot}")
+    if args.save:
+        with open(args.save, "w") as handle:
+            json.dump({str(k): v for k, v in results.items()}, handle, indent=2)
+
+
+if __name__ == "__main__":
+    main()
