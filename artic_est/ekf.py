@@ -30,6 +30,7 @@ Array = npt.NDArray[np.float64]
 DEFAULT_GATE_PROBABILITY = 0.999
 DEFAULT_LOST_FRAMES = 10
 DEFAULT_REACQUIRE_AFTER_S = 0.1
+LOG_2PI = float(np.log(2.0 * np.pi))
 INITIAL_MOTION_S = 0.1  # v and a start with the spread the jerk noise builds in this time
 
 
@@ -129,6 +130,7 @@ class JerkEKF:
         self._bounded = bool(np.isfinite(model.lower).any() or np.isfinite(model.upper).any())
         self._last_update: float | None = None
         self._bad_frames = 0
+        self.log_likelihood = 0.0  # of the used markers' innovations, summed over updates
         self._coupling, self._coupling_variance = coupling_rows(model)
         self._no_coupling = np.zeros(0)
         self._zero = model.neutral()
@@ -157,7 +159,7 @@ class JerkEKF:
         m = self.model.n_markers
         used, gated, q_std = np.empty(m, np.bool_), np.empty(m, np.bool_), np.empty(self.nv)
         coupling_residual = -(self._coupling @ self.model.difference(self._zero, self.q)) if len(self._coupling) else self._no_coupling
-        nis, n_used, n_gated = gated_update(
+        nis, n_used, n_gated, logdet = gated_update(
             self.cov, self.va, jac, frame, positions, self.variance, self.gate,
             self._coupling, coupling_residual, self._coupling_variance, self._dq, used, gated, q_std,
         )
@@ -165,6 +167,8 @@ class JerkEKF:
             raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
         self._q_std = q_std
         if n_used:
+            dof = 3 * n_used + len(self._coupling)
+            self.log_likelihood -= 0.5 * (nis + logdet + dof * LOG_2PI)
             self.q = self.model.integrate(self.q, self._dq)
             if self._bounded:
                 self.model.clip(self.q)

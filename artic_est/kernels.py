@@ -195,7 +195,7 @@ def _update_blas(
     used: np.ndarray,
     gated: np.ndarray,
     q_std: np.ndarray,
-) -> tuple[float, int, int]:
+) -> tuple[float, int, int, float]:
     """`gated_update` for larger models: the same algebra with matrix products handed to BLAS."""
     n_markers, _, nv = jac.shape
     visible = np.zeros(n_markers, np.bool_)
@@ -235,7 +235,7 @@ def _update_blas(
         dq[:] = 0.0
         for k in range(nv):
             q_std[k] = np.sqrt(cov[k, k])
-        return 0.0, 0, n_gated
+        return 0.0, 0, n_gated, 0.0
     n_c = coupling.shape[0]
     rows = 3 * n_used + n_c
     ju = np.empty((rows, nv))  # whitened Jacobian of the used markers and couplings
@@ -258,7 +258,14 @@ def _update_blas(
     rhs = np.empty((nv, nv + 1))
     rhs[:, :nv] = lam
     rhs[:, nv] = eta
-    sol = np.linalg.solve(np.eye(nv) + lam @ p_qq, rhs)  # [G Λ | G η]
+    w_mat = np.eye(nv) + lam @ p_qq
+    sol = np.linalg.solve(w_mat, rhs)  # [G Λ | G η]
+    logdet = np.linalg.slogdet(w_mat)[1]
+    for a in range(n_visible):
+        if keep[a]:
+            logdet += 3.0 * np.log(variance[index[a]])
+    for j in range(n_c):
+        logdet += np.log(coupling_variance[j])
     a_mat = np.ascontiguousarray(cov[:, :nv])
     g_eta = np.ascontiguousarray(sol[:, nv])
     dx = a_mat @ g_eta
@@ -276,7 +283,7 @@ def _update_blas(
         q_std[k] = np.sqrt(cov[k, k])
     for k in range(2 * nv):
         va[k] += dx[nv + k]
-    return nis, n_used, n_gated
+    return nis, n_used, n_gated, logdet
 
 
 @_jit
@@ -295,7 +302,7 @@ def gated_update(
     used: np.ndarray,
     gated: np.ndarray,
     q_std: np.ndarray,
-) -> tuple[float, int, int]:
+) -> tuple[float, int, int, float]:
     """Measurement update of the [q, qd, qdd] covariance from the visible, gate-passing markers.
 
     The markers see only q, so the update is written in information form on the q block:
@@ -319,14 +326,14 @@ def gated_update(
         q_std: Output std of q after the update (nv,).
 
     Returns:
-        (NIS of the used markers, markers used, markers gated); markers used is -1 if the frame
-        holds an inf (nothing is changed then).
+        (NIS of the used markers, markers used, markers gated, log det of their innovation
+        covariance S); markers used is -1 if the frame holds an inf (nothing is changed then).
     """
     n_markers, _, nv = jac.shape
     for i in range(n_markers):
         for r in range(3):
             if np.isinf(frame[i, r]):
-                return 0.0, -1, 0
+                return 0.0, -1, 0, 0.0
     residual = frame - positions
     if nv >= BLAS_MIN_NV:
         return _update_blas(
@@ -379,7 +386,7 @@ def gated_update(
         dq[:] = 0.0
         for k in range(nv):
             q_std[k] = np.sqrt(cov[k, k])
-        return 0.0, 0, n_gated
+        return 0.0, 0, n_gated, 0.0
     for j in range(coupling.shape[0]):
         w = 1.0 / coupling_variance[j]
         rr += coupling_residual[j] * coupling_residual[j] * w
@@ -403,6 +410,14 @@ def gated_update(
             rhs[r, c] = lam[r, c]
         rhs[r, nv] = eta[r]
     _solve_in_place(w_mat, rhs)
+    logdet = 0.0  # log det S = log det R + log det(I + Λ P_qq) (matrix determinant lemma)
+    for k in range(nv):
+        logdet += np.log(abs(w_mat[k, k]))
+    for i in range(n_markers):
+        if used[i]:
+            logdet += 3.0 * np.log(variance[i])
+    for j in range(coupling.shape[0]):
+        logdet += np.log(coupling_variance[j])
     nis = rr
     for r in range(n):  # dx = P[:, q] G η ; NIS = r'R⁻¹r - η' P_qq G η
         acc = 0.0
@@ -432,4 +447,4 @@ def gated_update(
         q_std[k] = np.sqrt(cov[k, k])
     for k in range(2 * nv):
         va[k] += dx[nv + k]
-    return nis, n_used, n_gated
+    return nis, n_used, n_gated, logdet

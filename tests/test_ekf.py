@@ -101,9 +101,10 @@ def test_update_kernel_equals_joseph_form_kalman_update(nv):
     dq, used, gated, q_std = np.zeros(nv), np.zeros(m, bool), np.zeros(m, bool), np.zeros(nv)
     frame, positions = np.nan_to_num(residual, nan=0.0), np.zeros((m, 3))
     frame[2] = np.nan
-    nis, n_used, n_gated = gated_update(
+    nis, n_used, n_gated, logdet = gated_update(
         cov, va, jac, frame, positions, variance, 1e9, coupling, coupling_residual, coupling_variance, dq, used, gated, q_std
     )
+    assert logdet == pytest.approx(np.linalg.slogdet(s)[1], rel=1e-9)
     assert (n_used, n_gated) == (5, 0) and used.tolist() == visible.tolist()
     assert_close(np.r_[dq, va], expected_dx, atol=1e-12)
     assert_close(cov, expected_cov, atol=1e-12)

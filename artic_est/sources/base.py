@@ -47,6 +47,11 @@ class MarkerData:
     def __iter__(self) -> Iterator[tuple[float, npt.NDArray[np.float64]]]:
         return zip(self.times.tolist(), self.markers)
 
+    def head(self, seconds: float) -> "MarkerData":
+        """The frames of the first `seconds` [s] of the recording."""
+        n = int(np.searchsorted(self.times, self.times[0] + seconds, side="right")) if len(self.times) else 0
+        return MarkerData(self.times[:n], self.markers[:n], self.labels, self.rate)
+
     def matched(self, names: Sequence[str], source: str = "markers") -> "MarkerData":
         """Reorder the columns to `names` (the model's markers), matching by label.
 
