@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time as wallclock
 from dataclasses import dataclass
-from typing import Callable, Sequence
+from typing import Callable, Iterable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -81,12 +81,14 @@ def filter_recording(
     output_hz: float | None = None,
     record: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    on_estimate: Callable[[Estimate, np.ndarray], None] | None = None,
     **ekf_options,
 ) -> tuple[Track, JerkEKF]:
     """Run the JerkEKF over every frame of `data` (markers in model order).
 
     Rows are the frames, or with output_hz a regular grid (the filter predicts to each grid time
-    between frames, as a controller reading it at that rate would see it).
+    between frames, as a controller reading it at that rate would see it). `on_estimate(estimate,
+    frame)` is called after each frame's update (e.g. a live display); it must return quickly.
     """
     if data.markers.shape[1] != model.n_markers:
         raise TrackingError(f"markers have {data.markers.shape[1]} columns, the model {model.n_markers}; match them by label first")
@@ -108,13 +110,43 @@ def filter_recording(
                 estimates.append(estimate)
                 g += 1
         else:
-            estimates.append(ekf.step(t, frame))
+            estimate = ekf.step(t, frame)
+            estimates.append(estimate)
+        if on_estimate is not None:
+            on_estimate(estimate, frame)
         if progress is not None and k % 1000 == 0:
             progress(k, len(data))
     elapsed = wallclock.perf_counter() - start
     if progress is not None:
         progress(len(data), len(data))
     return Track.from_estimates(estimates, 1e6 * elapsed / len(data)), ekf
+
+
+def filter_source(
+    model: MarkerModel,
+    source: Iterable[tuple[float, np.ndarray]],
+    on_estimate: Callable[[Estimate, np.ndarray], None] | None = None,
+    ekf: JerkEKF | None = None,
+) -> tuple[Track, JerkEKF]:
+    """Run the JerkEKF over a live MarkerSource (e.g. sources.udp.UdpSource) until it ends.
+
+    One row per frame. `on_estimate(estimate, frame)` is called right after each update (publish,
+    display); pass your own `ekf` to read its covariance there. Raises TrackingError if no frame came.
+    """
+    ekf = JerkEKF(model) if ekf is None else ekf
+    estimates: list[Estimate] = []
+    clock = wallclock.perf_counter
+    elapsed = 0.0  # in the filter and on_estimate, not waiting for frames
+    for t, frame in source:
+        start = clock()
+        estimate = ekf.step(t, frame)
+        estimates.append(estimate)
+        if on_estimate is not None:
+            on_estimate(estimate, frame)
+        elapsed += clock() - start
+    if not estimates:
+        raise TrackingError("no marker frame arrived; check the sender's address and that it is running")
+    return Track.from_estimates(estimates, 1e6 * elapsed / len(estimates)), ekf
 
 
 def smoothed_track(model: MarkerModel, smoothed: Smoothed, filtered: Track, output_hz: float | None = None) -> Track:
@@ -147,16 +179,56 @@ def track_recording(
     output_hz: float | None = None,
     smooth: bool = False,
     progress: Callable[[int, int], None] | None = None,
+    on_estimate: Callable[[Estimate, np.ndarray], None] | None = None,
     **ekf_options,
 ) -> tuple[Track, Track | None]:
     """Filter a recording (and smooth it): returns (filtered, smoothed or None).
 
-    With smoothing the filtered track has one row per frame and output_hz applies to the smoothed one.
+    With smoothing the filtered track has one row per frame and output_hz applies to the smoothed
+    one. `on_estimate(estimate, frame)` is called after each frame's filter update.
     """
-    filtered, ekf = filter_recording(model, data, None if smooth else output_hz, record=smooth, progress=progress, **ekf_options)
+    filtered, ekf = filter_recording(
+        model, data, None if smooth else output_hz, record=smooth, progress=progress, on_estimate=on_estimate, **ekf_options
+    )
     if not smooth:
         return filtered, None
     return filtered, smoothed_track(model, rts_smooth(model, ekf.history), filtered, output_hz)
+
+
+def with_jerk_scale(model: MarkerModel, scale: float) -> MarkerModel:
+    """The model with every jerk spectral density multiplied by `scale`."""
+    psd = {key: value * scale for key, value in model.config.jerk_psd.items()}
+    return model.with_params(model.p, jerk_psd=psd)
+
+
+def tune_jerk_psd(
+    model: MarkerModel, data: MarkerData, low: float = 1e-3, high: float = 1e3, iterations: int = 14
+) -> tuple[MarkerModel, float]:
+    """Scale the jerk spectral densities to the motion in `data` by maximum likelihood.
+
+    The likelihood is the filter's own (Gaussian innovations of the used markers); a golden-section
+    search over log10(scale) in [low, high] finds its maximum. Returns the tuned model and the scale.
+    """
+    golden = (np.sqrt(5.0) - 1.0) / 2.0
+    a, b = np.log10(low), np.log10(high)
+
+    def likelihood(log_scale: float) -> float:
+        _, ekf = filter_recording(with_jerk_scale(model, 10.0**log_scale), data)
+        return ekf.log_likelihood
+
+    c, d = b - golden * (b - a), a + golden * (b - a)
+    fc, fd = likelihood(c), likelihood(d)
+    for _ in range(iterations):
+        if fc > fd:
+            b, d, fd = d, c, fc
+            c = b - golden * (b - a)
+            fc = likelihood(c)
+        else:
+            a, c, fc = c, d, fd
+            d = a + golden * (b - a)
+            fd = likelihood(d)
+    scale = 10.0 ** (c if fc > fd else d)
+    return with_jerk_scale(model, scale), scale
 
 
 def tracking_errors(model: MarkerModel, track: Track, truth_time: Array, truth_q: Array) -> Array:

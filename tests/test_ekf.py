@@ -295,3 +295,17 @@ def test_first_frames_without_markers_wait_for_data(finger, recording):
 
 def test_gate_threshold_is_the_chi_square_quantile(finger):
     assert JerkEKF(finger, gate_probability=0.99).gate == pytest.approx(chi2.ppf(0.99, 3))
+
+
+def test_maximum_likelihood_tuning_follows_the_speed_of_the_motion(finger):
+    from artic_est.tracking import tune_jerk_psd
+
+    slow, slow_truth = simulate(finger, seconds=3.0, rate=240.0, occlusion=0.1, seed=8, speed=1.0)
+    fast, _ = simulate(finger, seconds=3.0, rate=240.0, occlusion=0.1, seed=8, speed=3.0)
+    tuned_slow, scale_slow = tune_jerk_psd(finger, slow, iterations=8)
+    _, scale_fast = tune_jerk_psd(finger, fast, iterations=8)
+    assert scale_fast > 10 * scale_slow
+    default_rmse, _ = _scores(finger, filter_recording(finger, slow)[0], slow_truth)
+    tuned_rmse, coverage = _scores(tuned_slow, filter_recording(tuned_slow, slow)[0], slow_truth)
+    assert np.mean(tuned_rmse) < np.mean(default_rmse)
+    assert np.all((coverage >= 0.85) & (coverage <= 0.99)), coverage
