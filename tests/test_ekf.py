@@ -300,8 +300,8 @@ def test_gate_threshold_is_the_chi_square_quantile(finger):
 def test_maximum_likelihood_tuning_follows_the_speed_of_the_motion(finger):
     from artic_est.tracking import tune_jerk_psd
 
-    slow, slow_truth = simulate(finger, seconds=3.0, rate=240.0, occlusion=0.1, seed=8, speed=1.0)
-    fast, _ = simulate(finger, seconds=3.0, rate=240.0, occlusion=0.1, seed=8, speed=3.0)
+    slow, slow_truth = simulate(finger, seconds=5.0, rate=480.0, occlusion=0.1, seed=8, speed=1.0)
+    fast, _ = simulate(finger, seconds=5.0, rate=480.0, occlusion=0.1, seed=8, speed=3.0)
     tuned_slow, scale_slow = tune_jerk_psd(finger, slow, iterations=8)
     _, scale_fast = tune_jerk_psd(finger, fast, iterations=8)
     assert scale_fast > 10 * scale_slow
