@@ -1,5 +1,6 @@
 """artic-est: motion-capture markers to joint angles of any URDF body, on Pinocchio."""
 
+from .calibration import CalibrationResult, calibrate
 from .config import ModelConfig, load_config
 from .ekf import Estimate, JerkEKF
 from .errors import ArticError, CalibrationError, ConfigError, MarkerDataError, TrackingError
@@ -12,6 +13,7 @@ from .tracking import Track, track_recording
 __all__ = [
     "ArticError",
     "CalibrationError",
+    "CalibrationResult",
     "ConfigError",
     "Estimate",
     "IKResult",
@@ -24,6 +26,7 @@ __all__ = [
     "Smoothed",
     "Track",
     "TrackingError",
+    "calibrate",
     "load_config",
     "read_markers",
     "rts_smooth",

@@ -168,7 +168,9 @@ def _simulate_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--swaps", type=float, default=0.0, metavar="R", help="label swaps per second, 20-200 ms each (default 0)")
     flag("--speed", type=float, default=1.0, metavar="F", help="motion speed factor (default 1)")
     flag("--seed", type=int, default=0, metavar="N", help="random seed, a non-negative integer (default 0)")
-    flag("--out", required=True, metavar="FILE", help="markers file (.c3d, .trc, .csv, .npz); truth in <stem>.truth.npz beside it")
+    out = parser.add_mutually_exclusive_group(required=True)
+    out.add_argument("--out", metavar="FILE", help="markers file (.c3d, .trc, .csv, .npz); truth in <stem>.truth.npz beside it")
+    add_stream_arguments(parser, out)
 
 
 @command("simulate", "simulated motion capture: write a markers file and its truth", _simulate_arguments)
@@ -182,6 +184,8 @@ def run_simulate(args: argparse.Namespace) -> int:
     names = ("seconds", "rate", "noise", "occlusion", "bursts", "burst_s", "outliers", "swaps", "speed", "seed")
     settings = {name: getattr(args, name) for name in names}
     data, truth = simulate(model, **settings)
+    if args.stream:
+        return run_stream(args, data)
     truth_file = truth_path(args.out)
     write_markers(args.out, data)
     try:
@@ -200,6 +204,7 @@ def run_simulate(args: argparse.Namespace) -> int:
 # track ------------------------------------------------------------------------------------------
 
 EMBEDDED_DEMO = {"seconds": 10.0, "rate": 480.0, "noise": 0.003, "occlusion": 0.1, "seed": 0}
+TUNE_SECONDS = 20.0
 
 
 def _track_arguments(parser: argparse.ArgumentParser) -> None:
@@ -211,6 +216,9 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--smooth", action="store_true", help="write the RTS-smoothed estimates (offline)")
     flag("--degrees", action="store_true", help="angles and their stds in degrees (default rad)")
     flag("--output-hz", type=float, metavar="HZ", help="one row per 1/HZ s (default: one row per marker frame)")
+    flag("--no-tune", action="store_true", help="keep the config's jerk_psd (default: scale it to the recording by "
+         "maximum likelihood over its first 20 s)")
+    add_live_arguments(parser)
 
 
 def progress_bar(label: str) -> Callable[[int, int], None]:
@@ -251,9 +259,12 @@ def run_track(args: argparse.Namespace) -> int:
     from .angles_io import write_angles
     from .sources.files import check_scale, read_markers
     from .sources.sim import read_truth, simulate, truth_path
-    from .tracking import track_recording, tracking_errors
+    from .tracking import track_recording, tracking_errors, tune_jerk_psd
 
     model = load_model(args)
+    check_live_arguments(args)
+    if args.source:
+        return run_track_live(args, model)
     truth = None
     if args.markers:
         data = read_markers(args.markers, names=model.marker_names)
@@ -264,12 +275,312 @@ def run_track(args: argparse.Namespace) -> int:
         data, truth = simulate(model, **EMBEDDED_DEMO)
         print(f"simulated {len(data)} frames of {model.config.name} ({model.n_markers} markers): "
               f"{EMBEDDED_DEMO['noise'] * 1000:g} mm noise, {EMBEDDED_DEMO['occlusion']:.0%} occlusion")
-    filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"))
+    if not args.no_tune:
+        model, scale = tune_jerk_psd(model, data.head(TUNE_SECONDS))
+        print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
+    with Viewers(args, model) as viewers:
+        filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate)
     result = smoothed if smoothed is not None else filtered
     errors = None if truth is None else tracking_errors(model, result, truth.time, truth.q)
     print_track_summary(model, result, errors)
     write_angles(args.out, model, result, args.degrees)
     print(f"wrote {args.out}")
+    finish_track(args, model, result, data, truth, viewers)
+    return 0
+
+
+# live, visualization and plots ------------------------------------------------------------------
+
+
+class StopOnSignals:
+    """Inside the block, SIGINT and SIGTERM set `stop` (a clean end: outputs complete) instead of killing."""
+
+    def __init__(self, stop) -> None:
+        self.stop = stop
+        self.previous: dict = {}
+
+    def __enter__(self) -> "StopOnSignals":
+        import signal
+
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self.previous[sig] = signal.signal(sig, lambda *_: self.stop.set())
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        for sig, handler in self.previous.items():
+            signal.signal(sig, handler)
+
+
+def add_stream_arguments(parser: argparse.ArgumentParser, out: argparse._MutuallyExclusiveGroup) -> None:
+    """simulate --stream URL (instead of --out) and its test injections."""
+    out.add_argument("--stream", metavar="URL", help="send the frames live to udp://HOST:PORT, paced in real time, instead of --out")
+    flag = parser.add_argument
+    flag("--format", choices=("binary", "json", "json-names"), default="binary", help="with --stream: datagram form (default binary)")
+    flag("--loss", type=float, default=0.0, metavar="P", help="with --stream: probability a frame is not sent (for tests; default 0)")
+    flag("--garbage", type=float, default=0.0, metavar="P", help="with --stream: probability a malformed datagram follows a frame (for tests)")
+
+
+def run_stream(args: argparse.Namespace, data) -> int:
+    """Send a simulated recording over UDP in real time until it ends or SIGINT / SIGTERM."""
+    import threading
+
+    from .sources.udp import stream_markers
+
+    stop = threading.Event()
+    print(f"streaming {len(data)} frames at {data.rate:g} Hz to {args.stream} ({args.format})", flush=True)
+    with StopOnSignals(stop):
+        counts = stream_markers(args.stream, data, args.format, True, args.loss, args.garbage, seed=args.seed, stop=stop)
+    print(f"sent {counts.sent} of {counts.frames} frames in {counts.datagrams} datagrams: "
+          f"{counts.dropped} dropped, {counts.garbage} garbage")
+    return 0
+
+
+def add_live_arguments(parser: argparse.ArgumentParser) -> None:
+    """track's live (--source, --publish), display (--viz, --replay) and figure (--plot) flags."""
+    flag = parser.add_argument
+    flag("--source", metavar="URL", help="live markers: listen on udp://HOST:PORT (one datagram per frame) instead of --markers")
+    flag("--publish", metavar="URL", help="with --source: send each estimate as a datagram to udp://HOST:PORT")
+    flag("--seconds", type=float, metavar="S", help="with --source: stop after S s (default: at Ctrl-C, SIGTERM or the idle timeout)")
+    flag("--idle-timeout", type=float, default=10.0, metavar="S", help="with --source: stop when no datagram came for S s (default 10)")
+    flag("--viz", action="store_true", help="draw live in MeshCat at <= 60 Hz in its own process (URL printed)")
+    flag("--replay", action="store_true", help="after tracking, play the result in MeshCat at real speed")
+    flag("--zmq-url", metavar="URL", help="with --viz / --replay: join this MeshCat server (tcp://HOST:PORT) instead of starting one")
+    flag("--plot", metavar="FIG", help="figure (.png .pdf .svg): angles with ±2σ (and the truth when known), error, covariance norm")
+
+
+def check_live_arguments(args: argparse.Namespace) -> None:
+    """One-line errors for flag combinations track cannot honour, before any work."""
+    from .plots import check_figure_path
+
+    if args.source and args.markers:
+        raise ArticError("--source and --markers: give one, a live UDP address or a recording")
+    if args.source and (args.smooth or args.output_hz):
+        raise ArticError("--smooth and --output-hz work on recordings; live tracking (--source) writes one row per frame")
+    if not args.source and (args.publish or args.seconds is not None):
+        raise ArticError("--publish and --seconds need --source udp://HOST:PORT")
+    if args.seconds is not None and not args.seconds > 0:
+        raise ArticError(f"--seconds: {args.seconds} is not a duration > 0 in s")
+    if not args.idle_timeout > 0:
+        raise ArticError(f"--idle-timeout: {args.idle_timeout} is not a duration > 0 in s")
+    if args.plot:
+        check_figure_path(args.plot)
+
+
+class Viewers:
+    """The MeshCat server and live display that track's --viz / --replay ask for (nothing without them).
+
+    On exit the live display stops; the server stays up for finish_track's replay when --replay is given.
+    """
+
+    def __init__(self, args: argparse.Namespace, model: MarkerModel) -> None:
+        self.args, self.model = args, model
+        self.server = None
+        self.view = None
+        self.on_estimate = None
+
+    def __enter__(self) -> "Viewers":
+        if self.args.viz or self.args.replay:
+            from .viz import LiveView, MeshcatServer
+
+            self.server = MeshcatServer(self.args.zmq_url)
+            if self.args.viz:
+                try:
+                    self.view = LiveView(self.model, server=self.server)
+                except BaseException:
+                    self.close()
+                    raise
+                self.on_estimate = self.view.publish
+                print(f"MeshCat (live): {self.server.web_url}", flush=True)
+        return self
+
+    def __exit__(self, exc_type, *exc) -> None:
+        if self.view is not None:
+            self.view.close()
+        if exc_type is not None or not self.args.replay:
+            self.close()
+
+    def close(self) -> None:
+        """End the MeshCat server if one was started."""
+        if self.server is not None:
+            self.server.close()
+
+
+def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
+    """track --source udp://...: filter datagrams until SIGINT / SIGTERM / --seconds / idle, then write."""
+    import threading
+
+    from .angles_io import write_angles
+    from .ekf import JerkEKF
+    from .sources.udp import UdpPublisher, UdpSource
+    from .tracking import filter_source
+
+    stop = threading.Event()
+    warm_up, zero = JerkEKF(model), model.positions(model.neutral())
+    warm_up.step(0.0, zero), warm_up.step(1e-3, zero)  # load the compiled kernels before the first datagram
+    ekf = JerkEKF(model)
+    nv = model.nv
+    with StopOnSignals(stop), UdpSource(args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop) as source:
+        with Viewers(args, model) as viewers:
+            publisher = UdpPublisher(args.publish, model.nq, model.nv) if args.publish else None
+            view = viewers.view
+
+            def on_estimate(estimate, frame) -> None:
+                if publisher is not None:
+                    publisher.send(estimate)
+                if view is not None:
+                    view.publish(estimate, frame, ekf.cov[:nv, :nv])
+
+            print(f"listening on {source.url} for {model.n_markers} markers ({', '.join(model.marker_names)})", flush=True)
+            try:
+                track, _ = filter_source(model, source, on_estimate if publisher or view else None, ekf)
+            finally:
+                published = f"; published {publisher.sent} estimates to {args.publish}" if publisher else ""
+                print(f"udp: {source.counts.summary()}{published}", flush=True)
+                if publisher is not None:
+                    publisher.close()
+    print_track_summary(model, track, None)
+    write_angles(args.out, model, track, args.degrees)
+    print(f"wrote {args.out}")
+    finish_track(args, model, track, None, None, viewers)
+    return 0
+
+
+def finish_track(args: argparse.Namespace, model: MarkerModel, track, data, truth, viewers: Viewers) -> None:
+    """After tracking: the figure (--plot) and the replay at real speed (--replay)."""
+    if args.plot:
+        from .angles_io import angle_columns
+        from .plots import AnglesTable, plot_angles
+
+        if truth is not None and tuple(truth.joints) != tuple(model.joint_names):
+            print(f"warning: the truth's joints {list(truth.joints)} are not the model's; plotting without it", file=sys.stderr)
+            truth = None
+        table = AnglesTable.from_columns(angle_columns(model, track), degrees=False)
+        plot_angles(args.plot, table, model, truth, title=f"{model.config.name}: joint estimates")
+        print(f"wrote {args.plot}")
+    if args.replay:
+        import threading
+
+        from .viz import Scene, replay
+
+        stop = threading.Event()
+        try:
+            scene = Scene(model, server=viewers.server)
+            print(f"MeshCat (replay): {scene.url}", flush=True)
+            with StopOnSignals(stop):
+                frames = replay(scene, track, data, stop=stop)
+            print(f"replayed {track.time[-1] - track.time[0]:.2f} s in {frames} frames")
+        finally:
+            viewers.close()
+
+
+def _preview_arguments(parser: argparse.ArgumentParser) -> None:
+    add_model_arguments(parser)
+    flag = parser.add_argument
+    flag("--zmq-url", metavar="URL", help="join this MeshCat server (tcp://HOST:PORT) instead of starting one")
+    flag("--sweep-s", type=float, default=2.0, metavar="S", help="duration of each joint's sweep in s (default 2)")
+    flag("--seconds", type=float, default=0.0, metavar="S", help="hold the zero pose S s after the sweep (default 0)")
+    flag("--wait", action="store_true", help="wait until a browser opens the page before sweeping")
+
+
+@command("preview", "show a model in MeshCat: zero pose, markers, frame names, then each joint swept through its limits", _preview_arguments)
+def run_preview(args: argparse.Namespace) -> int:
+    import threading
+
+    from .viz import Scene, frame_names, preview
+
+    if not args.sweep_s > 0 or args.seconds < 0:
+        raise ArticError(f"--sweep-s {args.sweep_s} must be > 0 and --seconds {args.seconds} >= 0, in s")
+    model = load_model(args)
+    stop = threading.Event()
+    with Scene(model, zmq_url=args.zmq_url, labels=True) as scene, StopOnSignals(stop):
+        print(f"MeshCat: {scene.url}", flush=True)
+        for kind, names in frame_names(model).items():
+            print(f"{kind}: {', '.join(names)}")
+        if args.wait:
+            print("waiting for a browser to open the page (Ctrl-C to stop)", flush=True)
+            scene.wait_for_browser(stop)
+        frames = 0 if stop.is_set() else preview(scene, args.sweep_s, args.seconds, stop)
+    print(f"swept {len(model.joint_names)} joints in {frames} frames")
+    return 0
+
+
+def _plot_arguments(parser: argparse.ArgumentParser) -> None:
+    flag = parser.add_argument
+    flag("input", metavar="FILE", help="angles .csv / .npz written by track, or a calibrated .yaml (parameter bars)")
+    flag("--out", required=True, metavar="FIG", help="figure to write (.png .pdf .svg)")
+    flag("--truth", metavar="FILE", help="<stem>.truth.npz of a simulated recording (needs --config, --urdf or --plugin)")
+    flag("--title", default="", help="figure title")
+    add_model_arguments(parser, required=False)
+
+
+@command("plot", "figures: angles with ±2σ, error and covariance norm (angles file) or calibration bars (calibrated YAML)", _plot_arguments)
+def run_plot(args: argparse.Namespace) -> int:
+    import os
+
+    from .plots import check_figure_path, plot_angles, plot_calibration, read_angles
+    from .sources.sim import read_truth
+
+    check_figure_path(args.out)
+    if os.path.splitext(args.input)[1].lower() in (".yaml", ".yml"):
+        size = plot_calibration(args.out, args.input, args.title)
+    else:
+        model = load_model(args) if (args.config or args.urdf or args.plugin) else None
+        truth = read_truth(args.truth) if args.truth else None
+        size = plot_angles(args.out, read_angles(args.input), model, truth, args.title)
+    print(f"wrote {args.out} ({size[0]} x {size[1]} px)")
+    return 0
+
+
+# calibrate --------------------------------------------------------------------------------------
+
+
+def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
+    add_model_arguments(parser)
+    flag = parser.add_argument
+    flag("--markers", required=True, metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
+    flag("--frames", type=int, default=20, metavar="N", help="frames to calibrate from, chosen to span the motion (default 20)")
+    flag("--robust", nargs="?", const="huber", choices=["huber", "soft_l1", "cauchy"], default=None,
+         help="robust loss on each marker's residual against outliers: huber (the default when given), soft_l1 or cauchy")
+    flag("--robust-scale", type=float, default=None, metavar="M",
+         help="marker residual in m beyond which --robust down-weights (default 3 x the marker noise std)")
+    flag("--out", required=True, metavar="FILE", help="calibrated model YAML to write (load it with --config)")
+    flag("--plot", metavar="FIG", help="figure (.png .pdf .svg) of the calibrated parameters with their stds")
+
+
+def calibration_progress(stage: str, done: int, total: int) -> None:
+    """The calibration's progress on one stderr line."""
+    print(f"\r{stage:<16} {done:4d}/{total}", end="", file=sys.stderr, flush=True)
+
+
+@command("calibrate", "fit base pose, segment lengths and marker offsets to a recording; write a calibrated YAML", _calibrate_arguments)
+def run_calibrate(args: argparse.Namespace) -> int:
+    from .calibration import calibrate
+    from .io import check_output_path, write_calibrated_yaml
+    from .sources import check_scale, read_markers
+
+    model = load_model(args)
+    check_output_path(args.out)
+    if args.plot:
+        from .plots import check_figure_path
+
+        check_figure_path(args.plot)
+    data = read_markers(args.markers, names=model.marker_names)
+    check_scale(data, model.size_m, args.markers)
+    try:
+        result = calibrate(model, data.markers, frames=args.frames, robust=args.robust,
+                           robust_scale_m=args.robust_scale, progress=calibration_progress)
+    finally:
+        print(file=sys.stderr)
+    print(result.summary())
+    write_calibrated_yaml(args.out, result, model.config)
+    print(f"wrote {args.out}")
+    if args.plot:
+        from .plots import plot_calibration
+
+        plot_calibration(args.plot, args.out)
+        print(f"wrote {args.plot}")
     return 0
 
 

@@ -23,13 +23,14 @@ from scipy.stats import chi2
 
 from .errors import TrackingError
 from .ik import solve_ik
-from .kernels import gated_update, jerk_transition, predict_state
+from .kernels import enforce_limits, gated_update, jerk_transition, persistent_gating, predict_state
 from .model import MarkerModel
 
 Array = npt.NDArray[np.float64]
 DEFAULT_GATE_PROBABILITY = 0.999
 DEFAULT_LOST_FRAMES = 10
 DEFAULT_REACQUIRE_AFTER_S = 0.1
+DEFAULT_MARKER_LOST_S = 0.25  # longer than a label swap lasts
 LOG_2PI = float(np.log(2.0 * np.pi))
 INITIAL_MOTION_S = 0.1  # v and a start with the spread the jerk noise builds in this time
 
@@ -81,6 +82,34 @@ class History:
     restart: list = field(default_factory=list)
 
 
+def joint_limits(model: MarkerModel) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], Array, Array]:
+    """(q index, tangent index, lower, upper) of every tracked one-coordinate joint with finite limits."""
+    rows = []
+    for name in model.joint_names:
+        joint = model.pin_model.joints[model.pin_model.getJointId(name)]
+        i = joint.idx_q
+        if joint.nq == 1 and (np.isfinite(model.lower[i]) or np.isfinite(model.upper[i])):
+            rows.append((i, joint.idx_v, model.lower[i], model.upper[i]))
+    q_index, v_index, lower, upper = (np.array(c) for c in zip(*rows)) if rows else ([],) * 4
+    return (np.asarray(q_index, np.int64), np.asarray(v_index, np.int64), np.asarray(lower, float), np.asarray(upper, float))
+
+
+def max_variances(model: MarkerModel) -> Array:
+    """Largest variance (nv,) the filter lets each q coordinate reach: (range / 2)² for a bounded joint,
+    π² for a rotation without bounds, inf for an unbounded translation."""
+    cap = np.full(model.nv, np.inf)
+    if model.floating:
+        cap[3:6] = np.pi**2
+    for name in model.joint_names:
+        joint = model.pin_model.joints[model.pin_model.getJointId(name)]
+        i, k = joint.idx_q, joint.idx_v
+        if joint.nq == 2:  # continuous
+            cap[k] = np.pi**2
+        elif np.isfinite(model.upper[i] - model.lower[i]):
+            cap[k] = (0.5 * (model.upper[i] - model.lower[i])) ** 2
+    return cap
+
+
 def coupling_rows(model: MarkerModel) -> tuple[Array, Array]:
     """The config's soft couplings q[joint] ≈ ratio · q[follows] as rows (n_c, nv) and variances (n_c,) [rad²]."""
     rows = np.zeros((len(model.config.couplings), model.nv))
@@ -101,6 +130,8 @@ class JerkEKF:
         gate_probability: Per-marker chi-square (3 dof) gate; a marker beyond it is rejected.
         lost_frames: Consecutive frames with most visible markers gated that declare the track lost.
         reacquire_after_s: A gap without any update longer than this restarts the track by IK.
+        marker_lost_s: One marker gated without a break for longer than this [s] also restarts it
+            (a joint that drifted while its marker was hidden).
         record: Keep a `History` for the RTS smoother.
     """
 
@@ -110,6 +141,7 @@ class JerkEKF:
         gate_probability: float = DEFAULT_GATE_PROBABILITY,
         lost_frames: int = DEFAULT_LOST_FRAMES,
         reacquire_after_s: float = DEFAULT_REACQUIRE_AFTER_S,
+        marker_lost_s: float = DEFAULT_MARKER_LOST_S,
         record: bool = False,
     ) -> None:
         self.model = model
@@ -117,6 +149,7 @@ class JerkEKF:
         self.gate = float(chi2.ppf(gate_probability, 3))
         self.lost_frames = lost_frames
         self.reacquire_after_s = reacquire_after_s
+        self.marker_lost_s = marker_lost_s
         self.variance = model.marker_std**2
         self.psd = np.ascontiguousarray(model.jerk_psd, dtype=float)
         self.history = History() if record else None
@@ -127,7 +160,9 @@ class JerkEKF:
         self._dq = np.zeros(self.nv)
         self._q_std = np.full(self.nv, np.inf)
         self._frame_shape = (model.n_markers, 3)
-        self._bounded = bool(np.isfinite(model.lower).any() or np.isfinite(model.upper).any())
+        self._limits = joint_limits(model)
+        self._max_variance = max_variances(model)
+        self._gated_since = np.full(model.n_markers, np.inf)
         self._last_update: float | None = None
         self._bad_frames = 0
         self.log_likelihood = 0.0  # of the used markers' innovations, summed over updates
@@ -170,10 +205,13 @@ class JerkEKF:
             dof = 3 * n_used + len(self._coupling)
             self.log_likelihood -= 0.5 * (nis + logdet + dof * LOG_2PI)
             self.q = self.model.integrate(self.q, self._dq)
-            if self._bounded:
-                self.model.clip(self.q)
+            enforce_limits(self.q, self.va, *self._limits)
             self._last_update = t
         self._bad_frames = self._bad_frames + 1 if n_gated > n_used and n_gated + n_used >= 2 else 0
+        if n_gated and persistent_gating(self._gated_since, used, gated, t) > self.marker_lost_s:
+            self._bad_frames = self.lost_frames  # restart at the next frame
+        elif n_used:
+            persistent_gating(self._gated_since, used, gated, t)
         if record:
             self._record(t, dt, *prior, restart=False)
         return self._estimate(t, q_std, used, gated, nis, n_used, len(self._coupling) if n_used else 0)
@@ -195,8 +233,9 @@ class JerkEKF:
             raise TrackingError(f"time goes backwards: {t} s after {self.time} s; give frames in time order")
         if dt > 0:
             self._q_std = np.empty(self.nv)  # a fresh array: earlier estimates keep theirs
-            dq = predict_state(self.va, self.cov, dt, self.psd, self._q_std)
+            dq = predict_state(self.va, self.cov, dt, self.psd, self._max_variance, self._q_std)
             self.q = self.model.integrate(self.q, dq)
+            enforce_limits(self.q, self.va, *self._limits)
             self.time = t
         return dt
 
@@ -222,6 +261,7 @@ class JerkEKF:
         self.time = t
         self._last_update = t
         self._bad_frames = 0
+        self._gated_since[:] = np.inf
         self._q_std = np.sqrt(np.diag(self.cov)[: self.nv])
         if self.history is not None:
             dt = 0.0 if not self.history.time else t - self.history.time[-1]

@@ -111,21 +111,73 @@ def predict_covariance(cov: np.ndarray, dt: float, psd: np.ndarray) -> None:
 
 
 @_jit
-def predict_state(va: np.ndarray, cov: np.ndarray, dt: float, psd: np.ndarray, q_std: np.ndarray) -> np.ndarray:
+def predict_state(
+    va: np.ndarray, cov: np.ndarray, dt: float, psd: np.ndarray, max_variance: np.ndarray, q_std: np.ndarray
+) -> np.ndarray:
     """Jerk-model prediction over dt [s]: va = [qd | qdd] and P in place; returns the q increment.
+
+    A coordinate whose q variance would pass `max_variance` (nv,) (what its joint range allows; inf
+    when unbounded) has its q, qd, qdd rows and columns of P scaled down together, so a joint
+    nothing observes stays uncertain within its range instead of growing without bound.
 
     Returns dq (nv,) = (qd + qdd dt / 2) dt, to be applied with pin.integrate; q_std (nv,) gets the
     predicted std of q.
     """
     nv = psd.shape[0]
+    n = cov.shape[0]
     dq = np.empty(nv)
     for k in range(nv):
         dq[k] = (va[k] + 0.5 * dt * va[nv + k]) * dt
         va[k] += va[nv + k] * dt
     predict_covariance(cov, dt, psd)
     for k in range(nv):
+        if cov[k, k] > max_variance[k]:
+            f = np.sqrt(max_variance[k] / cov[k, k])
+            for b in range(3):
+                idx = b * nv + k
+                for c in range(n):
+                    cov[idx, c] *= f
+                    cov[c, idx] *= f
         q_std[k] = np.sqrt(cov[k, k])
     return dq
+
+
+@_jit
+def enforce_limits(
+    q: np.ndarray, va: np.ndarray, q_index: np.ndarray, v_index: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> None:
+    """Hold each bounded coordinate inside [lower, upper]; at a bound, no velocity or acceleration outwards.
+
+    q_index, v_index (B,) map each bounded one-coordinate joint to q (nq,) and tangent (nv,) entries.
+    """
+    nv = va.shape[0] // 2
+    for b in range(q_index.shape[0]):
+        i, k = q_index[b], v_index[b]
+        if q[i] < lower[b]:
+            q[i] = lower[b]
+            va[k] = max(va[k], 0.0)
+            va[nv + k] = max(va[nv + k], 0.0)
+        elif q[i] > upper[b]:
+            q[i] = upper[b]
+            va[k] = min(va[k], 0.0)
+            va[nv + k] = min(va[nv + k], 0.0)
+
+
+@_jit
+def persistent_gating(gated_since: np.ndarray, used: np.ndarray, gated: np.ndarray, t: float) -> float:
+    """Track since when [s] each marker has been gated without a break; returns the longest such run [s].
+
+    A marker used resets its run; a missing one leaves it as it is.
+    """
+    longest = 0.0
+    for i in range(gated_since.shape[0]):
+        if used[i]:
+            gated_since[i] = np.inf
+        elif gated[i]:
+            if gated_since[i] == np.inf:
+                gated_since[i] = t
+            longest = max(longest, t - gated_since[i])
+    return longest
 
 
 @_jit

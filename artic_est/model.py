@@ -146,7 +146,7 @@ class MarkerModel:
 
         self.data = model.createData()
         self._placements = self._placement_view()
-        self._jacobian = self.data.J
+        self._jacobian = self.data.J.reshape(6, self.nv)  # (6,) when nv == 1; a view either way
         self._positions = np.empty((self.n_markers, 3))
         self._jac = np.empty((self.n_markers, 3, self.nv))
         self.p = self.params.values.copy()
@@ -328,6 +328,41 @@ class MarkerModel:
             start = prm.offsets.start + 3 * i
             out[i, :, start : start + 3] = marker_rot[i]
         return out
+
+    def batch_kinematics(self, qs: npt.ArrayLike) -> tuple[Array, Array, Array]:
+        """Kinematics of N configurations qs (N, nq) at the current parameters, fresh arrays.
+
+        Returns:
+            positions (N, M, 3) [m], d positions / d v (N, M, 3, nv) (LOCAL_WORLD_ALIGNED) and
+            d positions / d p (N, M, 3, P), the last computed for all N at once (what
+            `param_jacobian` gives frame by frame).
+        """
+        qs = np.asarray(qs, dtype=float)
+        n = len(qs)
+        positions = np.empty((n, self.n_markers, 3))
+        jq = np.empty((n, self.n_markers, 3, self.nv))
+        placements = np.empty((n,) + self._placements.shape)
+        for i, q in enumerate(qs):
+            positions[i], jq[i] = self.kinematics(q)
+            placements[i] = self._placements
+        prm = self.params
+        jp = np.zeros((n, self.n_markers, 3, len(prm)))
+        rot_base = self._rot_base
+        joint_rot = placements[:, :, :9].reshape(n, -1, 3, 3).transpose(0, 1, 3, 2)  # column-major -> (N, n_joints, 3, 3)
+        if not self.floating:
+            jp[..., 0:3] = np.eye(3)
+            root = (positions - self._trans_base) @ rot_base  # root-frame positions (N, M, 3)
+            jp[..., 3:6] = -(rot_base @ _skew(root) @ pin.Jexp3(self._base_r))
+        for k, j in enumerate(self._segment_joint):
+            axis = self._segment_parent_rot[k] @ self._segment_axis[k]
+            direction = rot_base @ joint_rot[:, self.pin_model.parents[j]] @ axis  # (N, 3)
+            column = jp[..., prm.segments.start + k]  # a view (N, M, 3)
+            column[:, self._segment_moves[k]] = direction[:, None, :]
+        marker_rot = rot_base @ joint_rot[:, self._marker_joint] @ self._link_rot  # (N, M, 3, 3)
+        for i in range(self.n_markers):
+            start = prm.offsets.start + 3 * i
+            jp[:, i, :, start : start + 3] = marker_rot[:, i]
+        return positions, jq, jp
 
     def _ensure_params(self, p: npt.ArrayLike) -> None:
         p = np.asarray(p, dtype=float)

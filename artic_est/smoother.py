@@ -1,9 +1,11 @@
 """Offline Rauch–Tung–Striebel smoothing of a JerkEKF run, from the filter's stored predictions.
 
 Run the filter with `record=True`, then `rts_smooth(ekf.model, ekf.history)`. Each backward
-step: C = P_f[k] F' P_p[k+1]⁻¹, x_s[k] = x_f[k] ⊕ C (x_s[k+1] ⊖ x_p[k+1]),
-P_s[k] = P_f[k] + C (P_s[k+1] - P_p[k+1]) C'. A track restart (re-acquisition by IK) starts a
-new segment: nothing is smoothed across it.
+step: C = P_f[k] F' P_p[k+1]⁻¹, x_s[k] = x_f[k] ⊕ C (x_s[k+1] ⊖ x_p[k+1]), and the covariance
+P_s[k] = P_f[k] + C (P_s[k+1] - P_p[k+1]) C' in its Joseph-like form
+(I - C F) P_f (I - C F)' + C Q C' + C P_s[k+1] C': a sum of positive semi-definite terms, so
+rounding cannot make it indefinite. A track restart (re-acquisition by IK) starts a new
+segment: nothing is smoothed across it.
 """
 
 from __future__ import annotations
@@ -51,6 +53,12 @@ def transition_matrix(dt: float, nv: int) -> Array:
     return np.kron(f, np.eye(nv))
 
 
+def process_noise(dt: float, psd: Array) -> Array:
+    """The jerk model's Q (3 nv, 3 nv) over dt [s] for spectral densities psd (nv,)."""
+    _, q = jerk_transition(dt)
+    return np.kron(q, np.diag(psd))
+
+
 def rts_smooth(model: MarkerModel, history: History) -> Smoothed:
     """Smooth a recorded filter run backwards in time."""
     if not history.time:
@@ -60,16 +68,18 @@ def rts_smooth(model: MarkerModel, history: History) -> Smoothed:
     q = np.array(history.q_filt)
     va = np.array(history.va_filt)
     cov = np.array(history.cov_filt)
+    identity = np.eye(3 * nv)
     for k in range(n - 2, -1, -1):
         if history.restart[k + 1]:
             continue
-        f = transition_matrix(history.dt[k + 1], nv)
-        cov_pred = history.cov_pred[k + 1]
-        gain = cho_solve(cho_factor(cov_pred), f @ cov[k]).T  # C = P_f F' P_p⁻¹, (3nv, 3nv)
+        dt = history.dt[k + 1]
+        f = transition_matrix(dt, nv)
+        gain = cho_solve(cho_factor(history.cov_pred[k + 1]), f @ cov[k]).T  # C = P_f F' P_p⁻¹, (3nv, 3nv)
         delta = np.concatenate([model.difference(history.q_pred[k + 1], q[k + 1]), va[k + 1] - history.va_pred[k + 1]])
         correction = gain @ delta
         q[k] = model.integrate(q[k], correction[:nv])
         va[k] = va[k] + correction[nv:]
-        cov[k] = cov[k] + gain @ (cov[k + 1] - cov_pred) @ gain.T
-        cov[k] = 0.5 * (cov[k] + cov[k].T)
+        reduce = identity - gain @ f
+        smoothed = reduce @ cov[k] @ reduce.T + gain @ (process_noise(dt, model.jerk_psd) + cov[k + 1]) @ gain.T
+        cov[k] = 0.5 * (smoothed + smoothed.T)
     return Smoothed(np.array(history.time), q, va[:, :nv], va[:, nv:], cov)

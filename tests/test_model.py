@@ -131,3 +131,13 @@ def test_copies_and_pickles_compute_their_own_kinematics(model_path):
     for twin in (copy.deepcopy(model), pickle.loads(pickle.dumps(model))):
         model.kinematics(model.neutral())  # move the original elsewhere
         assert_close(twin.positions(q), expected, atol=1e-12)
+
+
+def test_a_one_joint_model_has_a_correct_jacobian():
+    """Regression: Pinocchio gives data.J the shape (6,) when nv == 1."""
+    model = MarkerModel.from_urdf(MODELS / "one_joint.urdf")
+    q = np.array([0.3])
+    analytic = model.dh_dq(model.p, q)[:, :, 0]
+    numeric = (model.positions(q + FD_STEP) - model.positions(q - FD_STEP)) / (2 * FD_STEP)
+    assert np.abs(analytic - numeric).max() < JACOBIAN_TOL
+    assert np.abs(analytic).max() > 0.01

@@ -1,0 +1,946 @@
+"""Stage 1, calibration: the subject's base pose, segment lengths and marker offsets, jointly with every frame's pose.
+
+Unknowns: the free parameters p (prior std > 0; std 0 holds a parameter) and one pose per frame,
+a tangent increment v_i (nv,) around a seed (q_i = seed_i ⊕ v_i, `pin.integrate`). The cost is
+the MAP one,
+
+    1/2 Σ_i Σ_seen m  ρ(|h_m(p, q_i) - y_im|² / σ_m²)  +  1/2 Σ_k ((p_k - p0_k) / std_k)²,
+
+with ρ(s) = s (least squares) or a robust ρ on each marker's 3-vector residual (Huber, soft-L1,
+or the redescending Cauchy ρ(s) = log(1 + s)); bounds are the
+segments' `min`/`max`; poses stay inside the joint limits (a bounded joint is evaluated clipped to
+its limits). Frames with missing markers count for the markers they see.
+
+Solver: `scipy.optimize.least_squares` ('trf', its sparse LSMR trust-region solver) with the
+analytic Jacobian as a sparse CSR matrix: a frame's rows touch only its own pose and p, so an
+iteration costs linear time in N; the index arrays are built once per pass, evaluations only fill
+values. Two things make it converge in a few dozen evaluations whatever N:
+
+- whitened variables (`_Preconditioned`): each pose follows the parameters the way its own best
+  fit does and is scaled by its own curvature, the unbounded parameters are whitened by the
+  posterior, so the normal matrix is the identity but for the few bounded parameters;
+- short passes: each starts by refining every pose alone with p held (batched
+  Levenberg-Marquardt: the poses carry most of the nonlinearity) and rebuilds the variables
+  there. Once during the solve and once at its end, every frame is also refitted from random
+  starts: a noisy frame can fit nearly as well in a wrong local pose, and such frames bias p.
+
+Robust loss (`huber`, `soft_l1`, `cauchy`) by iteratively reweighted least squares: scipy's `loss=` would
+also bend the prior residuals, so instead each marker observation k gets the weight
+w_k = ρ'(s_k) (s_k = |r_k|² / c², r_k its 3-vector residual [m], c = `robust_scale_m`),
+recomputed after every pass until the weights settle. At that fixed point the gradient is the
+robust cost's; the priors are never reweighted.
+
+Posterior covariance: (J'J)^-1 at the optimum (priors and robust weights included) restricted to
+p, by the Schur complement over the poses (free poses: an active joint limit adds nothing).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, replace
+from typing import Callable, Sequence
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+import scipy.linalg
+import scipy.sparse
+from scipy.optimize import least_squares
+
+from .errors import CalibrationError
+from .identifiability import Direction, prior_decided_directions
+from .ik import align_base
+from .model import MarkerModel
+
+Array = npt.NDArray[np.float64]
+Progress = Callable[[str, int, int], None]
+"""progress(stage, done, total): called while calibrating ('seeding poses', 'solving')."""
+
+DEFAULT_FRAMES = 20
+DEFAULT_MIN_RANGE_RAD = np.radians(10.0)
+MAX_CANDIDATES = 2000  # frames of a long recording looked at (evenly spaced) when choosing N
+ROBUST_LOSSES = ("huber", "soft_l1", "cauchy")
+_SEED_ITERATIONS = 30  # Levenberg-Marquardt iterations of the IK seeding every frame
+_PASS_EVALUATIONS = 10  # joint steps per pass before the poses are refined and the variables rebuilt
+_SETTLED_EVALUATIONS = 2  # a pass meeting the tolerances within this many evaluations ends the solve
+_REFINE_ITERATIONS = 10  # Levenberg-Marquardt iterations refining the poses at the start of a pass
+_COST_TOLERANCE = 1e-3  # cost change [1/2 chi-square] below which a pass has converged (p within ~0.05 std)
+_XTOL, _GTOL = 1e-8, 1e-8  # scipy's defaults
+_REFIT_PASS = 1  # the pass (0-based) before which every frame is refitted from random starts
+_REFIT_STARTS = 4  # random starts per frame
+_REFIT_GAIN = 0.5  # cost decrease [1/2 chi-square] that makes a frame take a refitted pose
+_REFIT_ITERATIONS = 12  # Levenberg-Marquardt iterations of each random start
+_WARM_START_FRAMES = 100  # above this many frames, a spread-out subset of this size is solved first
+_WEIGHT_TOLERANCE = 1e-3  # robust weights have settled when none moves more than this
+_ON_LIMIT = 1e-9  # a pose coordinate this close to a joint limit is on it
+
+
+@dataclass(frozen=True)
+class CalibrationResult:
+    """What `calibrate` found. P parameters (`model.params.names` order), N frames, M markers.
+
+    Attributes:
+        model: The calibrated model: its parameters' values are the estimates and their prior
+            stds the posterior stds (what `write_calibrated_yaml` writes).
+        params: Estimated parameters (P,) [m] or [rad] (base rotation: rotation vector of the
+            deviation from the input model's prior rotation).
+        std: Posterior std (P,) (0 for held parameters).
+        initial: The starting parameters (P,) (the input model's `p`).
+        prior: The prior means (P,) (the input model's `params.values`).
+        covariance: Posterior covariance of the parameters (P, P).
+        information: The data's Fisher information on the parameters (P, P), poses eliminated.
+        at_bound: (P,) True where the estimate sits on a bound (its std ignores the bound).
+        prior_decided: (P,) True where a parameter moves much along an `unidentified` direction.
+        frames: Indices (N,) of the recording's frames used.
+        q: Configurations (N, nq) of those frames.
+        rms_m: RMS marker residual (M,) [m] over the frames where the marker is seen (NaN if never).
+        cost: Final cost (robust marker cost + priors, 1/2 Σ r² convention) [-].
+        solver_s: Wall time of the whole calibration [s].
+        unidentified: The directions the data leaves to the priors, one line each.
+        directions: The same as `identifiability.Direction` values.
+        warnings: One line each: a joint that barely moves, an unseen marker, a bound hit.
+        joint_motion: Range of motion (n_joints,) of each tracked joint over the frames, noise
+            removed (`_joint_motion`) [rad] or [m]: noisy poses alone do not make a joint look as
+            if it moved.
+        weights: Final robust weights (N, M) (1 for least squares, 0 where not seen).
+        robust: The robust loss used, or None.
+        iterations: Jacobian evaluations of the solver.
+    """
+
+    model: MarkerModel
+    params: Array
+    std: Array
+    initial: Array
+    prior: Array
+    covariance: Array
+    information: Array
+    at_bound: npt.NDArray[np.bool_]
+    prior_decided: npt.NDArray[np.bool_]
+    frames: npt.NDArray[np.int64]
+    q: Array
+    rms_m: Array
+    cost: float
+    solver_s: float
+    unidentified: list[str]
+    directions: tuple[Direction, ...]
+    warnings: list[str]
+    joint_motion: Array
+    weights: Array
+    robust: str | None
+    iterations: int
+
+    def summary(self) -> str:
+        """A table: parameter, initial, calibrated, ±std, unit (mm for m, deg for rad) and flags."""
+        prm = self.model.params
+        lines = [f"{'parameter':<24} {'initial':>10} {'calibrated':>11} {'±std':>9}  unit  flags"]
+        for k, name in enumerate(prm.names):
+            scale, unit = (1000.0, "mm") if prm.units[k] == "m" else (180.0 / np.pi, "deg")
+            flags = [
+                flag
+                for flag, on in (("held", self.covariance[k, k] == 0), ("prior-decided", self.prior_decided[k]), ("at bound", self.at_bound[k]))
+                if on
+            ]
+            lines.append(
+                f"{name:<24} {self.initial[k] * scale:10.2f} {self.params[k] * scale:11.2f} "
+                f"{self.std[k] * scale:9.2f}  {unit:<4}  {', '.join(flags)}"
+            )
+        lines.append("")
+        lines.append(f"{len(self.frames)} frames, cost {self.cost:.1f}, {self.solver_s:.2f} s")
+        names = self.model.marker_names
+        lines.append("rms residual [mm]: " + ", ".join(f"{n} {1000 * r:.1f}" for n, r in zip(names, self.rms_m)))
+        if self.unidentified:
+            lines.append("directions the markers cannot tell (the priors decide them):")
+            lines += [f"  {d}" for d in self.unidentified]
+        lines += [f"warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+# input checks -----------------------------------------------------------------------------------
+
+
+def _check_markers(model: MarkerModel, markers: npt.ArrayLike) -> Array:
+    try:
+        markers = np.asarray(markers, dtype=float)
+    except (TypeError, ValueError):
+        raise CalibrationError("markers: not an array of numbers; give positions (T, M, 3) in m, NaN = missing") from None
+    m = model.n_markers
+    if markers.ndim != 3 or markers.shape[1:] != (m, 3):
+        raise CalibrationError(
+            f"markers: shape {markers.shape} is not (T, M={m}, 3); give one (M, 3) frame per row, markers in the model's order {list(model.marker_names)}"
+        )
+    if markers.shape[0] == 0:
+        raise CalibrationError("markers: no frames; give a recording of at least a few frames")
+    if np.isinf(markers).any():
+        raise CalibrationError("markers: contains inf; write NaN for a missing marker")
+    seen = ~np.isnan(markers).any(axis=2)  # (T, M)
+    if not seen.any():
+        raise CalibrationError("markers: every marker is missing in every frame; check that the labels match the model's markers")
+    never = [n for n, s in zip(model.marker_names, seen.any(axis=0)) if not s]
+    if never:
+        raise CalibrationError(
+            f"markers: model marker(s) {never} have no data in any frame, so calibration cannot place them; record them or remove them from the config"
+        )
+    return markers
+
+
+def min_visible_markers(model: MarkerModel) -> int:
+    """Markers a frame needs to be chosen: more coordinates than its pose has unknowns (3 for a floating base)."""
+    return max(model.nv // 3 + 1, 3 if model.floating else 1)
+
+
+# poses, many at once ----------------------------------------------------------------------------
+
+
+def _integrate(model: MarkerModel, qs: Array, vs: Array) -> Array:
+    """q ⊕ v for N configurations (N, nq) and tangents (N, nv): a sum when every joint is a vector space."""
+    if model.nq == model.nv:
+        return qs + vs
+    return np.array([model.integrate(q, v) for q, v in zip(qs, vs)])
+
+
+def _limited(model: MarkerModel) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Configuration and tangent indices (L,) of the joints with finite limits (1-dof joints)."""
+    joints = [j for j in model.pin_model.joints[1:] if j.nq == 1 and j.nv == 1 and np.isfinite(model.lower[j.idx_q])]
+    return np.array([j.idx_q for j in joints], dtype=np.int64), np.array([j.idx_v for j in joints], dtype=np.int64)
+
+
+def _positions(model: MarkerModel, qs: Array) -> Array:
+    """Marker positions (N, M, 3) [m] at configurations qs (N, nq), current parameters."""
+    out = np.empty((len(qs), model.n_markers, 3))
+    for i, q in enumerate(qs):
+        out[i] = model.kinematics(q)[0]
+    return out
+
+
+def _fit_poses(model: MarkerModel, targets: Array, weight: Array, q0: Array, iterations: int) -> tuple[Array, Array]:
+    """Levenberg-Marquardt on B poses at once, the model's current parameters, limits respected.
+
+    The batched twin of `ik.solve_ik` (same damped Gauss-Newton on the noise-weighted residual,
+    clipped to the joint limits), vectorised over the poses.
+
+    Args:
+        targets: Marker frames (B, M, 3) [m], NaN = missing.
+        weight: sqrt(weight) / σ per marker (B, M) [1/m], 0 where not to count.
+        q0: Starting configurations (B, nq).
+        iterations: Iterations (each evaluates every pose once).
+
+    Returns:
+        The fitted configurations (B, nq) and their costs 1/2 Σ (weight |r|)² (B,).
+    """
+    limit_q, _ = _limited(model)
+    lo, hi = model.lower[limit_q], model.upper[limit_q]
+    targets = np.nan_to_num(targets)
+    w = weight[:, :, None]  # (B, M, 1)
+    n, m, nv = len(q0), model.n_markers, model.nv
+
+    def evaluate(qs: Array) -> tuple[Array, Array, Array]:
+        positions = np.empty((n, m, 3))
+        jac = np.empty((n, m, 3, nv))
+        for b, q in enumerate(qs):
+            positions[b], jac[b] = model.kinematics(q)
+        r = ((positions - targets) * w).reshape(n, 3 * m)
+        return r, (jac * w[..., None]).reshape(n, 3 * m, nv), 0.5 * np.sum(r**2, axis=1)
+
+    q = q0.copy()
+    q[:, limit_q] = np.clip(q[:, limit_q], lo, hi)
+    r, jac, cost = evaluate(q)
+    damping = np.full(n, 1e-3)
+    eye = np.eye(nv)
+    for _ in range(iterations):
+        jac_t = jac.transpose(0, 2, 1)
+        hessian = jac_t @ jac  # (B, nv, nv)
+        gradient = (jac_t @ r[:, :, None])[:, :, 0]
+        diagonal = np.diagonal(hessian, axis1=1, axis2=2)
+        damped = hessian + damping[:, None, None] * (diagonal[:, :, None] * eye + 1e-9 * eye)
+        step = -np.linalg.solve(damped, gradient[:, :, None])[:, :, 0]
+        trial = _integrate(model, q, step)
+        trial[:, limit_q] = np.clip(trial[:, limit_q], lo, hi)
+        r_t, jac_t, cost_t = evaluate(trial)
+        better = cost_t < cost
+        q[better], r[better], jac[better], cost[better] = trial[better], r_t[better], jac_t[better], cost_t[better]
+        damping = np.where(better, damping / 3.0, damping * 4.0)
+    return q, cost
+
+
+def seed_poses(model: MarkerModel, frames: Array) -> Array:
+    """IK pose (K, nq) of each frame (K, M, 3) [m] on the model's current parameters.
+
+    From the zero pose (a floating base first aligned by Kabsch), as `ik.solve_ik`, batched.
+    """
+    q0 = np.tile(model.neutral(), (len(frames), 1))
+    if model.floating:
+        q0 = np.array([align_base(model, frame, q) for frame, q in zip(frames, q0)])
+    weight = np.where(np.isnan(frames).any(axis=2), 0.0, 1.0 / model.marker_std)
+    return _fit_poses(model, frames, weight, q0, _SEED_ITERATIONS)[0]
+
+
+# frame selection --------------------------------------------------------------------------------
+
+
+def _pose_features(model: MarkerModel, qs: Array) -> Array:
+    """Model marker positions (K, 3M) [m] at poses qs, a floating base put at its prior: where the pose puts the markers."""
+    if model.floating:
+        qs = qs.copy()
+        qs[:, :7] = model.neutral()[:7]
+    return _positions(model, qs).reshape(len(qs), -1)
+
+
+def farthest_point_sampling(features: Array, n: int) -> npt.NDArray[np.int64]:
+    """n row indices (sorted) of features (K, D) spread out: start farthest from the mean, then greedily farthest."""
+    chosen = [int(np.argmax(np.linalg.norm(features - features.mean(axis=0), axis=1)))]
+    distance = np.linalg.norm(features - features[chosen[0]], axis=1)
+    for _ in range(min(n, len(features)) - 1):
+        k = int(np.argmax(distance))
+        chosen.append(k)
+        distance = np.minimum(distance, np.linalg.norm(features - features[k], axis=1))
+    return np.array(sorted(chosen), dtype=np.int64)
+
+
+def select_frames(
+    model: MarkerModel, markers: Array, n: int = DEFAULT_FRAMES, progress: Progress | None = None
+) -> tuple[npt.NDArray[np.int64], Array]:
+    """n frames of a recording (T, M, 3) that span its range of motion, and their IK poses (n, nq).
+
+    Candidates: the frames seeing the most markers (the largest count k >= `min_visible_markers`
+    that at least n frames reach; at most MAX_CANDIDATES of them, evenly spaced). Each is solved
+    by IK and described by where its pose puts the markers; farthest-point sampling in that space
+    picks n.
+    """
+    n_visible = (~np.isnan(markers).any(axis=2)).sum(axis=1)  # (T,)
+    threshold = min_visible_markers(model)
+    for k in range(model.n_markers, threshold - 1, -1):
+        if np.count_nonzero(n_visible >= k) >= n:
+            threshold = k
+            break
+    candidates = np.flatnonzero(n_visible >= threshold)
+    if candidates.size == 0:
+        raise CalibrationError(
+            f"markers: no frame sees {threshold} or more of the {model.n_markers} markers, which a frame needs to tell its pose; record with fewer occlusions"
+        )
+    if candidates.size > MAX_CANDIDATES:
+        candidates = candidates[np.unique(np.linspace(0, candidates.size - 1, MAX_CANDIDATES).round().astype(np.int64))]
+    if progress is not None:
+        progress("seeding poses", 0, 1)
+    qs = seed_poses(model, markers[candidates])
+    if progress is not None:
+        progress("seeding poses", 1, 1)
+    if candidates.size <= n:
+        return candidates, qs
+    picked = farthest_point_sampling(_pose_features(model, qs), n)
+    return candidates[picked], qs[picked]
+
+
+def _frame_indices(model: MarkerModel, markers: Array, frames, progress: Progress | None) -> tuple[npt.NDArray[np.int64], Array]:
+    """The frames to use and their IK seeds: chosen (None / a count) or given (indices)."""
+    if frames is None or isinstance(frames, (int, np.integer)):
+        n = DEFAULT_FRAMES if frames is None else int(frames)
+        if n < 1:
+            raise CalibrationError(f"frames: {n} is not a frame count; give 1 or more (default {DEFAULT_FRAMES})")
+        return select_frames(model, markers, n, progress)
+    indices = np.asarray(frames)
+    if indices.ndim != 1 or indices.size == 0 or not np.issubdtype(indices.dtype, np.integer):
+        raise CalibrationError("frames: give None, a frame count, or a non-empty list of frame indices")
+    bad = indices[(indices < 0) | (indices >= len(markers))]
+    if bad.size:
+        raise CalibrationError(f"frames: index {int(bad[0])} is outside the recording's {len(markers)} frames (0..{len(markers) - 1})")
+    if np.unique(indices).size != indices.size:
+        raise CalibrationError("frames: an index is listed twice; list each frame once")
+    empty = indices[np.isnan(markers[indices]).any(axis=2).all(axis=1)]
+    if empty.size:
+        raise CalibrationError(f"frames: frame {int(empty[0])} sees no marker; drop it from the list")
+    indices = indices.astype(np.int64)
+    return indices, seed_poses(model, markers[indices])
+
+
+# the least-squares problem ----------------------------------------------------------------------
+
+
+def _tangent_is_not_identity(model: MarkerModel) -> bool:
+    """True when some joint's q ⊕ v has a Jacobian in v other than the identity (free flyer, planar)."""
+    rng = np.random.default_rng(1)
+    q = model.random_configuration(rng)
+    v = rng.normal(0.0, 0.3, model.nv)
+    return not np.allclose(pin.dIntegrate(model.pin_model, q, v, pin.ARG1), np.eye(model.nv), atol=1e-12)
+
+
+class _Problem:
+    """Residuals and Jacobian blocks of the MAP problem over x = [v_1 .. v_N, p_free].
+
+    Rows: observation k (marker m_k seen in frame f_k) owns 3, scaled by sqrt(w_k) / σ_m; each
+    free parameter's prior one. A pose is evaluated with its bounded joints clipped to their
+    limits, so the cost is flat past a limit; `project` moves such coordinates back onto the limit
+    between passes, which leaves the cost unchanged.
+    """
+
+    def __init__(self, model: MarkerModel, markers: Array, seeds: Array, free: npt.NDArray[np.int64]) -> None:
+        self.model = model
+        self.markers = markers  # (N, M, 3) [m]
+        self.seeds = seeds.copy()  # (N, nq)
+        self.free = free
+        self.n_frames, self.nv, self.n_params = len(seeds), model.nv, len(model.p)
+        self.n_v = self.n_frames * self.nv
+        self.prior = model.params.values.copy()
+        self.p_held = model.p.copy()
+        self.prior_rows = 1.0 / model.params.std[free]  # (n_free,) 1 / prior std
+        self.visible = ~np.isnan(markers).any(axis=2)  # (N, M)
+        self.frame_of, self.marker_of = np.nonzero(self.visible)  # (K,) each
+        self.target = markers[self.frame_of, self.marker_of]  # (K, 3) [m]
+        self.inv_sigma = 1.0 / model.marker_std[self.marker_of]  # (K,) [1/m]
+        self.weights = np.ones(len(self.frame_of))  # robust weights (K,)
+        self.n_obs = len(self.frame_of)
+        self.n_x = self.n_v + len(free)
+        self.n_rows = 3 * self.n_obs + len(free)
+        self.needs_dintegrate = _tangent_is_not_identity(model)
+        self.limit_q, self.limit_v = _limited(model)  # (L,) configuration and tangent indices
+        self.limit_lo, self.limit_hi = model.lower[self.limit_q], model.upper[self.limit_q]
+
+    # x <-> (p, q)
+
+    def params(self, x: Array) -> Array:
+        p = self.p_held.copy()
+        p[self.free] = x[self.n_v :]
+        return p
+
+    def poses(self, x: Array) -> Array:
+        """Configurations (N, nq): seed ⊕ v, bounded joints clipped to their limits."""
+        qs = _integrate(self.model, self.seeds, x[: self.n_v].reshape(self.n_frames, self.nv))
+        qs[:, self.limit_q] = np.clip(qs[:, self.limit_q], self.limit_lo, self.limit_hi)
+        return qs
+
+    def x0(self) -> Array:
+        prm = self.model.params
+        return np.concatenate([np.zeros(self.n_v), np.clip(self.p_held[self.free], prm.lower[self.free], prm.upper[self.free])])
+
+    def held(self, x: Array, tolerance: float = 0.0) -> npt.NDArray[np.bool_]:
+        """(N, nv) pose coordinates past a limit (by more than -tolerance): the cost does not see them move."""
+        q = self.seeds[:, self.limit_q] + x[: self.n_v].reshape(self.n_frames, self.nv)[:, self.limit_v]
+        held = np.zeros((self.n_frames, self.nv), dtype=bool)
+        held[:, self.limit_v] = (q < self.limit_lo + tolerance) | (q > self.limit_hi - tolerance)
+        return held
+
+    def project(self, x: Array) -> Array:
+        """x with every pose coordinate past a limit moved onto it (same cost)."""
+        x = x.copy()
+        v = x[: self.n_v].reshape(self.n_frames, self.nv)
+        q = self.seeds[:, self.limit_q] + v[:, self.limit_v]
+        v[:, self.limit_v] = np.clip(q, self.limit_lo, self.limit_hi) - self.seeds[:, self.limit_q]
+        return x
+
+    def reseed(self, x: Array, frames: npt.NDArray[np.int64], qs: Array) -> Array:
+        """x with the poses of `frames` replaced by qs (n, nq): they become the seeds, their v zero."""
+        self.seeds[frames] = qs
+        x = x.copy()
+        x[: self.n_v].reshape(self.n_frames, self.nv)[frames] = 0.0
+        return x
+
+    # evaluations
+
+    def row_scale(self) -> Array:
+        """sqrt(w_k) / σ_m per observation (K,)."""
+        return np.sqrt(self.weights) * self.inv_sigma
+
+    def frame_scale(self) -> Array:
+        """sqrt(w) / σ_m per frame and marker (N, M), 0 where the marker is not seen."""
+        out = np.zeros(self.visible.shape)
+        out[self.frame_of, self.marker_of] = self.row_scale()
+        return out
+
+    def marker_residuals(self, x: Array) -> Array:
+        """Unweighted 3-vector residuals h - y (K, 3) [m]."""
+        self.model.set_params(self.params(x))
+        return _positions(self.model, self.poses(x))[self.frame_of, self.marker_of] - self.target
+
+    def residuals(self, x: Array) -> Array:
+        r_obs = self.marker_residuals(x) * self.row_scale()[:, None]
+        r_prior = (x[self.n_v :] - self.prior[self.free]) * self.prior_rows
+        return np.concatenate([r_obs.reshape(-1), r_prior])
+
+    def frame_jacobians(self, x: Array, limits: bool = True) -> tuple[Array, Array]:
+        """Scaled d r / d v_i (N, 3M, nv) and d r / d p_free (N, 3M, n_free) of every frame's rows at x.
+
+        Rows of markers not seen are zero. With `limits`, pose coordinates past a limit, and those
+        on a limit that the data pushes outwards, have zero columns: the linear model the solver
+        trusts never promises a decrease the clipped cost cannot give.
+        """
+        model = self.model
+        n, m = self.n_frames, model.n_markers
+        model.set_params(self.params(x))
+        positions, jq, jp = model.batch_kinematics(self.poses(x))
+        if self.needs_dintegrate:
+            v = x[: self.n_v].reshape(n, self.nv)
+            for i, (seed, vi) in enumerate(zip(self.seeds, v)):
+                jq[i] = jq[i] @ pin.dIntegrate(model.pin_model, seed, vi, pin.ARG1)
+        scale = np.repeat(self.frame_scale(), 3, axis=1)[:, :, None]  # (N, 3M, 1)
+        jq = jq.reshape(n, 3 * m, self.nv) * scale
+        jp = jp[..., self.free].reshape(n, 3 * m, len(self.free)) * scale
+        if not limits:
+            return jq, jp
+        held = self.held(x)
+        on_limit = self.held(x, tolerance=_ON_LIMIT) & ~held
+        if on_limit.any():
+            r = np.nan_to_num(positions - self.markers).reshape(n, 3 * m, 1) * scale
+            gradient = (jq.transpose(0, 2, 1) @ r)[:, :, 0]  # d cost / d v (N, nv)
+            q = self.seeds[:, self.limit_q] + x[: self.n_v].reshape(n, self.nv)[:, self.limit_v]
+            upper = q > 0.5 * (self.limit_lo + self.limit_hi)
+            outwards = np.zeros_like(held)
+            outwards[:, self.limit_v] = np.where(upper, gradient[:, self.limit_v] < 0, gradient[:, self.limit_v] > 0)
+            held |= on_limit & outwards
+        jq *= ~held[:, None, :]
+        return jq, jp
+
+    def normal_blocks(self, jq: Array, jp: Array) -> tuple[Array, Array, Array]:
+        """Per-frame A_i = Jq'Jq (N, nv, nv), B_i = Jq'Jp (N, nv, n_free), and the data's Σ Jp'Jp (n_free, n_free)."""
+        jq_t = jq.transpose(0, 2, 1)
+        flat = jp.reshape(-1, len(self.free))
+        return jq_t @ jq, jq_t @ jp, flat.T @ flat
+
+    def information(self, x: Array) -> tuple[Array, Array]:
+        """The data's Fisher information on p_free (n_free, n_free), poses eliminated (Schur complement),
+        and each pose's variance given p (N, nv), diag(A_i^+).
+
+        A pose pushed against a joint limit counts as free all the same: what the markers tell,
+        not what a limit adds (a limit reached by noise is no reliable information).
+        """
+        a, b, c = self.normal_blocks(*self.frame_jacobians(x, limits=False))
+        a_inv = np.linalg.pinv(a, rcond=1e-10, hermitian=True)
+        info = c - np.sum(b.transpose(0, 2, 1) @ a_inv @ b, axis=0)
+        return 0.5 * (info + info.T), np.diagonal(a_inv, axis1=1, axis2=2).copy()
+
+    def fit_poses(self, x: Array, frames: npt.NDArray[np.int64], q0: Array, iterations: int) -> tuple[Array, Array]:
+        """Each of `frames` (B,) refitted from q0 (B, nq), the parameters of x held: poses (B, nq), costs (B,)."""
+        self.model.set_params(self.params(x))
+        return _fit_poses(self.model, self.markers[frames], self.frame_scale()[frames], q0, iterations)
+
+    def frame_costs(self, x: Array) -> Array:
+        """Marker cost 1/2 Σ w |r|² / σ² of each frame (N,) at x."""
+        r = self.marker_residuals(x) * self.row_scale()[:, None]
+        return 0.5 * np.bincount(self.frame_of, np.sum(r**2, axis=1), minlength=self.n_frames)
+
+
+class _Preconditioned:
+    """The problem in whitened variables z = [u_1 .. u_N, w, b], x = x_ref + T z, a linear change made at x_ref.
+
+    b are the free parameters with bounds (segment lengths), kept as they are so that their bounds
+    stay box bounds; w whitens the other free parameters, which follow b the way the posterior
+    says; u_i whitens frame i's pose, which follows the parameters the way its own fit does:
+
+        p_w = p_w,ref + L^-T w - S_ww^-1 S_wb (b - b_ref)        (S_ww = L L')
+        v_i = v_i,ref + A_i^-1/2 u_i - A_i^+ B_i (p - p_ref)
+
+    (A_i = Jq'Jq, B_i = Jq'Jp of frame i; S the posterior information on p, poses eliminated).
+    At x_ref the normal matrix is then the identity but for the small block of b, so LSMR needs a
+    handful of iterations whatever N. A frame's rows touch only its own u_i and the parameters.
+    """
+
+    def __init__(self, problem: _Problem, x_ref: Array) -> None:
+        self.problem = problem
+        self.x_ref = x_ref.copy()
+        n, nv, n_free = problem.n_frames, problem.nv, len(problem.free)
+        prm = problem.model.params
+        bounded = np.isfinite(prm.lower[problem.free]) | np.isfinite(prm.upper[problem.free])
+        w, bb = np.flatnonzero(~bounded), np.flatnonzero(bounded)  # into p_free
+        self.n_w, self.b_idx = w.size, bb
+        a, b, c = problem.normal_blocks(*problem.frame_jacobians(x_ref))
+        lam, vec = np.linalg.eigh(a)  # (N, nv), (N, nv, nv)
+        seen = lam > 1e-9 * np.maximum(lam.max(axis=1, keepdims=True), 1e-300)
+        inv_sqrt = np.where(seen, 1.0 / np.sqrt(np.where(seen, lam, 1.0)), 0.0)  # unseen pose directions stay put
+        inv = np.where(seen, 1.0 / np.where(seen, lam, 1.0), 0.0)
+        vec_t = vec.transpose(0, 2, 1)
+        self.whiten = (vec * inv_sqrt[:, None, :]) @ vec_t  # A^-1/2 (N, nv, nv)
+        self.follow = (vec * inv[:, None, :]) @ (vec_t @ b)  # A^+ B (N, nv, n_free)
+        schur = c - np.sum(b.transpose(0, 2, 1) @ self.follow, axis=0)
+        posterior = 0.5 * (schur + schur.T) + np.diag(problem.prior_rows**2)  # S (n_free, n_free)
+        chol = np.linalg.cholesky(posterior[np.ix_(w, w)])
+        follow_w = scipy.linalg.cho_solve((chol, True), posterior[np.ix_(w, bb)]) if w.size else np.zeros((0, bb.size))
+        self.b_scale = np.sqrt(np.diag(np.linalg.inv(posterior))[bb])  # posterior std of b
+        # dp / d[w, b] (n_free, n_free): how the parameters move with the new variables
+        self.dp_dwb = np.zeros((n_free, n_free))
+        self.dp_dwb[np.ix_(w, np.arange(w.size))] = scipy.linalg.solve_triangular(chol, np.eye(w.size), lower=True).T
+        self.dp_dwb[np.ix_(w, w.size + np.arange(bb.size))] = -follow_w
+        self.dp_dwb[bb, w.size + np.arange(bb.size)] = 1.0
+        # CSR pattern: observation k's 3 rows hold [u_f (nv), w, b]; the n_free prior rows [w, b]
+        row_frames = np.repeat(problem.frame_of, 3)
+        param_cols = n * nv + np.arange(n_free)
+        cols = np.concatenate(
+            [row_frames[:, None] * nv + np.arange(nv)[None, :], np.broadcast_to(param_cols, (len(row_frames), n_free))], axis=1
+        )
+        self.indices = np.concatenate([cols.reshape(-1), np.tile(param_cols, n_free)]).astype(np.int32)
+        counts = np.concatenate([np.full(len(row_frames), nv + n_free), np.full(n_free, n_free)])
+        self.indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        self.shape = (problem.n_rows, problem.n_x)
+
+    def z0(self) -> Array:
+        return np.concatenate([np.zeros(self.problem.n_v + self.n_w), self.x_ref[self.problem.n_v :][self.b_idx]])
+
+    def bounds(self) -> tuple[Array, Array]:
+        pr = self.problem
+        prm = pr.model.params
+        unbounded = np.full(pr.n_v + self.n_w, np.inf)
+        return (
+            np.concatenate([-unbounded, prm.lower[pr.free][self.b_idx]]),
+            np.concatenate([unbounded, prm.upper[pr.free][self.b_idx]]),
+        )
+
+    def x_scale(self) -> Array:
+        return np.concatenate([np.ones(self.problem.n_v + self.n_w), self.b_scale])
+
+    def x(self, z: Array) -> Array:
+        pr = self.problem
+        n_v = pr.n_v
+        wb = z[n_v:].copy()
+        wb[self.n_w :] -= self.x_ref[n_v:][self.b_idx]  # b - b_ref
+        dp = self.dp_dwb @ wb
+        u = z[:n_v].reshape(pr.n_frames, pr.nv)
+        v = self.x_ref[:n_v].reshape(pr.n_frames, pr.nv) + (self.whiten @ u[:, :, None])[:, :, 0] - self.follow @ dp
+        return np.concatenate([v.reshape(-1), self.x_ref[n_v:] + dp])
+
+    def residuals(self, z: Array) -> Array:
+        return self.problem.residuals(self.x(z))
+
+    def jacobian(self, z: Array) -> scipy.sparse.csr_matrix:
+        """d r / d z, sparse (3K + n_free, N nv + n_free): per frame [Jq A^-1/2, (Jp - Jq A^+ B) dp/d[w, b]]."""
+        pr = self.problem
+        jq, jp = pr.frame_jacobians(self.x(z))  # (N, 3M, nv), (N, 3M, n_free)
+        rows = np.concatenate([jq @ self.whiten, (jp - jq @ self.follow) @ self.dp_dwb], axis=2)
+        rows = rows.reshape(pr.n_frames, pr.model.n_markers, 3, -1)[pr.frame_of, pr.marker_of]  # seen markers only
+        prior = pr.prior_rows[:, None] * self.dp_dwb  # (n_free, n_free)
+        data = np.concatenate([rows.reshape(-1), prior.reshape(-1)])
+        return scipy.sparse.csr_matrix((data, self.indices, self.indptr), shape=self.shape)
+
+
+# robust loss ------------------------------------------------------------------------------------
+
+
+def _robust_weights(loss: str, residuals_m: Array, scale_m: Array) -> Array:
+    """ρ'(s) per observation for s = |r|² / c², r (K, 3) [m], c (K,) [m]."""
+    s = np.sum(residuals_m**2, axis=1) / scale_m**2
+    if loss == "huber":
+        return np.where(s <= 1.0, 1.0, 1.0 / np.sqrt(np.maximum(s, 1.0)))
+    if loss == "cauchy":
+        return 1.0 / (1.0 + s)
+    return 1.0 / np.sqrt(1.0 + s)
+
+
+def _robust_cost(loss: str | None, residuals_m: Array, inv_sigma: Array, scale_m: Array) -> float:
+    """1/2 Σ c² ρ(s) / σ² (1/2 Σ |r|² / σ² for least squares) over the observations."""
+    if loss is None:
+        return 0.5 * float(np.sum((residuals_m * inv_sigma[:, None]) ** 2))
+    s = np.sum(residuals_m**2, axis=1) / scale_m**2
+    if loss == "huber":
+        rho = np.where(s <= 1.0, s, 2.0 * np.sqrt(np.maximum(s, 1.0)) - 1.0)
+    elif loss == "cauchy":
+        rho = np.log1p(s)
+    else:
+        rho = 2.0 * (np.sqrt(1.0 + s) - 1.0)
+    return 0.5 * float(np.sum(rho * (scale_m * inv_sigma) ** 2))
+
+
+# the solve --------------------------------------------------------------------------------------
+
+
+def _refit_poses(problem: _Problem, x: Array, rng: np.random.Generator) -> tuple[Array, int]:
+    """Refit every frame from `_REFIT_STARTS` random poses inside the limits, the parameters held.
+
+    A frame whose best refit beats its current cost by more than `_REFIT_GAIN` takes it (a
+    floating base keeps its pose). Returns the new x and the number of frames changed.
+    """
+    model = problem.model
+    current = problem.poses(x)
+    cost = problem.frame_costs(x)
+    rows = np.repeat(np.arange(problem.n_frames), _REFIT_STARTS)
+    starts = np.array([model.random_configuration(rng) for _ in rows])
+    if model.floating:
+        starts[:, :7] = current[rows, :7]
+    fitted, fitted_cost = problem.fit_poses(x, rows, starts, _REFIT_ITERATIONS)
+    fitted_cost = fitted_cost.reshape(problem.n_frames, _REFIT_STARTS)
+    best = np.argmin(fitted_cost, axis=1)
+    gain = cost - fitted_cost[np.arange(problem.n_frames), best]
+    changed = np.flatnonzero(gain > _REFIT_GAIN)
+    if changed.size == 0:
+        return x, 0
+    chosen = fitted.reshape(problem.n_frames, _REFIT_STARTS, model.nq)[changed, best[changed]]
+    return problem.reseed(x, changed, chosen), int(changed.size)
+
+
+def _solve(
+    problem: _Problem,
+    robust: str | None,
+    scale_m: Array,
+    progress: Progress | None,
+    budget: int,
+    x: Array | None = None,
+    early_refit: bool = True,
+) -> tuple[Array, int, bool]:
+    """Minimise the cost from x (default `problem.x0()`), in short passes until one finds nothing left to do.
+
+    Each pass: every pose is refined alone with the parameters held, the whitened variables are
+    rebuilt there and trf takes up to `_PASS_EVALUATIONS` joint steps; poses past a limit are then
+    moved onto it and, for a robust loss, the weights recomputed. Before pass `_REFIT_PASS` (if
+    `early_refit`) and when the solve first settles, every frame is refitted from random starts;
+    the solve ends with a pass meeting the tolerances within `_SETTLED_EVALUATIONS`, weights
+    settled, no frame refitted.
+
+    Args:
+        scale_m: The robust loss's scale per marker (M,) [m].
+
+    Returns:
+        x (N nv + n_free,), Jacobian evaluations used, converged.
+    """
+    rng = np.random.default_rng(0)
+    all_frames = np.arange(problem.n_frames)
+    tolerance = _COST_TOLERANCE / max(1.0, 0.5 * problem.n_rows)  # relative: about that absolute change
+    scale_m = scale_m[problem.marker_of]
+    x = problem.x0() if x is None else x
+    used, passes, final_refit = 0, 0, False
+    while used < budget:
+        if passes == _REFIT_PASS and early_refit:
+            x, _ = _refit_poses(problem, x, rng)
+        refined, _ = problem.fit_poses(x, all_frames, problem.poses(x), _REFINE_ITERATIONS)
+        x = problem.reseed(x, all_frames, refined)
+        pre = _Preconditioned(problem, x)
+        lower, upper = pre.bounds()
+        count = [0]
+
+        def jacobian(z: Array, pre: _Preconditioned = pre) -> scipy.sparse.csr_matrix:
+            count[0] += 1
+            if progress is not None:
+                progress("solving", min(used + count[0], budget), budget)
+            return pre.jacobian(z)
+
+        solution = least_squares(
+            pre.residuals, np.clip(pre.z0(), lower, upper), jac=jacobian, bounds=(lower, upper), method="trf",
+            x_scale=pre.x_scale(), tr_solver="lsmr", ftol=tolerance, xtol=_XTOL, gtol=_GTOL,
+            max_nfev=min(_PASS_EVALUATIONS, budget - used),
+        )
+        x = problem.project(pre.x(solution.x))
+        used += count[0] + 1  # + the Jacobian the variables were built from
+        passes += 1
+        settled = True
+        if robust:
+            new = _robust_weights(robust, problem.marker_residuals(x), scale_m)
+            settled = bool(np.max(np.abs(new - problem.weights)) < _WEIGHT_TOLERANCE)
+            problem.weights = new
+        if settled and solution.status > 0 and count[0] <= _SETTLED_EVALUATIONS:
+            if final_refit:
+                return x, used, True
+            final_refit = True
+            x, changed = _refit_poses(problem, x, rng)
+            if not changed:
+                return x, used, True
+    return x, used, False
+
+
+def calibrate(
+    model: MarkerModel,
+    markers: npt.ArrayLike,
+    frames: int | Sequence[int] | None = None,
+    robust: str | None = None,
+    robust_scale_m: float | None = None,
+    progress: Progress | None = None,
+    max_iterations: int = 300,
+    min_range_rad: float = DEFAULT_MIN_RANGE_RAD,
+) -> CalibrationResult:
+    """Fit the model's free parameters and every used frame's pose to a marker recording.
+
+    Args:
+        model: The initial model: its `p` is the starting point, its `params` the priors
+            (mean `values`, `std`, bounds). It is left unchanged.
+        markers: Positions of shape (T, M, 3) in [m] in the model's marker order, NaN = missing.
+        frames: None for DEFAULT_FRAMES frames chosen to span the motion, a count N, or indices.
+        robust: None (least squares), 'huber', 'soft_l1' or 'cauchy' (redescending: a far
+            outlier loses all weight), on each marker's 3-vector residual.
+        robust_scale_m: Residual norm [m] where the robust loss starts down-weighting
+            (default 3 × each marker's noise std).
+        progress: Optional `progress(stage, done, total)` callback.
+        max_iterations: Jacobian evaluations allowed.
+        min_range_rad: A revolute joint moving less than this over the frames gets a warning
+            (a prismatic one: under 10 % of its limits' span).
+
+    Returns:
+        The calibrated model, estimates, posterior stds and diagnostics.
+
+    Raises:
+        CalibrationError: bad input, in one line (shape, inf, no data, too few observations).
+    """
+    start = time.perf_counter()
+    if robust is not None and robust not in ROBUST_LOSSES:
+        raise CalibrationError(f"robust: '{robust}' is not a robust loss; valid: {list(ROBUST_LOSSES)} or None")
+    if robust_scale_m is not None and not robust_scale_m > 0:
+        raise CalibrationError(f"robust_scale_m: {robust_scale_m!r} is not a positive length in m; give e.g. 0.01")
+    markers = _check_markers(model, markers)
+    work = model.with_params(model.p)  # a private copy: calibrating never changes the caller's model
+    free = np.flatnonzero(work.params.std > 0)
+    indices, seeds = _frame_indices(work, markers, frames, progress)
+    problem = _Problem(work, markers[indices], seeds, free)
+    if 3 * problem.n_obs < problem.n_x:
+        raise CalibrationError(
+            f"markers: {len(indices)} usable frame(s) give {3 * problem.n_obs} marker coordinates for {problem.n_x} unknowns "
+            f"({len(free)} parameters + {work.nv} per frame); give more frames, with more markers seen"
+        )
+    scale_m = 3.0 * work.marker_std if robust_scale_m is None else np.full(work.n_markers, float(robust_scale_m))
+
+    x, early_refit, iterations = None, True, 0
+    if len(indices) > _WARM_START_FRAMES:
+        # many frames: solve a spread-out subset first, then start every frame from its parameters
+        subset = farthest_point_sampling(_pose_features(work, seeds), _WARM_START_FRAMES)
+        sub = _Problem(work, markers[indices[subset]], seeds[subset], free)
+        x_sub, iterations, _ = _solve(sub, robust, scale_m, progress, max_iterations)
+        x = problem.x0()
+        x[problem.n_v :] = x_sub[sub.n_v :]
+        every = np.arange(problem.n_frames)
+        x = problem.reseed(x, every, problem.fit_poses(x, every, seeds, _SEED_ITERATIONS)[0])
+        early_refit = False
+    x, used, converged = _solve(problem, robust, scale_m, progress, max_iterations - iterations, x, early_refit)
+    iterations += used
+    warnings: list[str] = []
+    if not converged:
+        warnings.append(
+            f"the solver stopped after {max_iterations} evaluations before converging"
+            + (" (the robust weights kept moving)" if robust else "")
+            + "; the estimate may be off: raise max_iterations"
+        )
+    p_hat = problem.params(x)
+    qs = problem.poses(x)
+    residuals = problem.marker_residuals(x)
+    cost = _robust_cost(robust, residuals, problem.inv_sigma, scale_m[problem.marker_of]) + 0.5 * float(
+        np.sum(((p_hat[free] - problem.prior[free]) * problem.prior_rows) ** 2)
+    )
+    n_params = len(p_hat)
+    information = np.zeros((n_params, n_params))
+    information[np.ix_(free, free)], pose_var = problem.information(x)
+    covariance = np.zeros((n_params, n_params))
+    cov_free = np.linalg.inv(information[np.ix_(free, free)] + np.diag(problem.prior_rows**2))
+    covariance[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T)
+    std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+
+    prm = work.params
+    at_bound = np.zeros(n_params, dtype=bool)
+    span = prm.upper[free] - prm.lower[free]
+    tol = 1e-6 * np.where(np.isfinite(span), span, 1.0)
+    at_bound[free] = (p_hat[free] <= prm.lower[free] + tol) | (p_hat[free] >= prm.upper[free] - tol)
+    for k in np.flatnonzero(at_bound):
+        warnings.append(f"parameter '{prm.names[k]}' ends on its bound, and its std ignores the bound; widen min/max if the bound is wrong")
+
+    work.set_params(p_hat)
+    directions = tuple(prior_decided_directions(work, qs=qs, visible=problem.visible, information=information))
+    prior_decided = np.zeros(n_params, dtype=bool)
+    for d in directions:
+        for name, _ in d.parameters:
+            prior_decided[prm.index(name)] = True
+    motion = _joint_motion(work, qs, pose_var)
+    warnings = _motion_warnings(work, motion, min_range_rad) + warnings
+    count = np.bincount(problem.marker_of, minlength=work.n_markers)
+    square = np.bincount(problem.marker_of, np.sum(residuals**2, axis=1), minlength=work.n_markers)
+    rms = np.where(count > 0, np.sqrt(square / np.maximum(count, 1)), np.nan)
+    unseen = [n for n, c in zip(work.marker_names, count) if c == 0]
+    if unseen:
+        warnings.append(f"markers {unseen} are not seen in the frames used: their offsets stay at the prior")
+    weights = np.zeros((len(indices), work.n_markers))
+    weights[problem.frame_of, problem.marker_of] = problem.weights
+
+    return CalibrationResult(
+        model=calibrated_model(model, p_hat, covariance),
+        params=p_hat,
+        std=std,
+        initial=model.p.copy(),
+        prior=model.params.values.copy(),
+        covariance=covariance,
+        information=information,
+        at_bound=at_bound,
+        prior_decided=prior_decided,
+        frames=indices,
+        q=qs,
+        rms_m=rms,
+        cost=cost,
+        solver_s=time.perf_counter() - start,
+        unidentified=[d.describe() for d in directions],
+        directions=directions,
+        warnings=warnings,
+        joint_motion=motion,
+        weights=weights,
+        robust=robust,
+        iterations=iterations,
+    )
+
+
+# diagnostics and the calibrated model -----------------------------------------------------------
+
+
+def _joint_motion(model: MarkerModel, qs: Array, pose_var: Array) -> Array:
+    """Range of motion (n_joints,) of each tracked joint over poses qs (N, nq), their noise variance (N, nv) removed.
+
+    sqrt(12 max(0, var(estimates) - c median(pose variance))): the width of a uniform spread with the
+    variance the motion itself has, c = 1 + 2 sqrt(2 / (N - 1)) the two-sigma top of the sample
+    variance that noise alone gives (so noisy poses do not pass for motion). Angles of continuous
+    joints about their circular mean.
+    """
+    values = np.array([model.joint_values(q) for q in qs])  # (N, n_joints)
+    out = np.empty(len(model.joint_names))
+    for n, name in enumerate(model.joint_names):
+        joint = model.pin_model.joints[model.pin_model.getJointId(name)]
+        v = values[:, n]
+        if joint.nq == 2:  # continuous: about the circular mean
+            mean = np.arctan2(np.sin(v).mean(), np.cos(v).mean())
+            v = np.angle(np.exp(1j * (v - mean)))
+        noise = np.median(pose_var[:, model.joint_tangent_index(name)])  # a few near-blind frames must not hide the motion
+        spread = np.var(v, ddof=1) - (1.0 + 2.0 * np.sqrt(2.0 / (len(v) - 1))) * noise if len(v) > 1 else 0.0
+        out[n] = np.sqrt(12.0 * max(spread, 0.0))
+    return out
+
+
+def _motion_warnings(model: MarkerModel, ranges: Array, min_range_rad: float) -> list[str]:
+    """One warning per tracked joint that barely moves over the frames used."""
+    warnings = []
+    for name, span in zip(model.joint_names, ranges):
+        if model.config.urdf_info.joints[name].type == "prismatic":
+            i = model.pin_model.joints[model.pin_model.getJointId(name)].idx_q
+            limits = model.upper[i] - model.lower[i]
+            least = 0.1 * (limits if np.isfinite(limits) else model.size_m)
+            if span < least:
+                warnings.append(
+                    f"joint '{name}' moves only {1000 * span:.1f} mm beyond its pose noise over the frames used (< {1000 * least:.1f} mm): "
+                    "what its motion would reveal is left to the priors; record a wider motion or more frames"
+                )
+        elif span < min_range_rad:
+            warnings.append(
+                f"joint '{name}' moves only {np.degrees(span):.1f} deg beyond its pose noise over the frames used (< {np.degrees(min_range_rad):.0f} deg): "
+                "what its motion would reveal is left to the priors; record a wider motion or more frames"
+            )
+    return warnings
+
+
+def calibrated_model(model: MarkerModel, p: Array, covariance: Array) -> MarkerModel:
+    """The model whose config holds the estimates `p` (P,) as initial values and posterior stds as prior stds.
+
+    A fixed base's prior becomes the estimated pose (R_prior·exp(r) as rpy, r reset to 0), its
+    rotation std that of the rotation vector about the new prior (J_r(r) Σ_r J_r'). A marker's
+    single std is the largest posterior std of its three offset coordinates.
+    """
+    cfg = model.config
+    prm = model.params
+    std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
+    values = p.copy()
+    changes = {}
+    if not model.floating:
+        r = p[3:6]
+        rotation = pin.rpy.rpyToMatrix(np.array(cfg.base.prior.rpy)) @ pin.exp3(r)
+        jr = pin.Jexp3(r)
+        std_rot = np.sqrt(np.maximum(np.diag(jr @ covariance[3:6, 3:6] @ jr.T), 0.0))
+        std_rot[prm.std[3:6] == 0] = 0.0  # a held rotation stays held
+        prior = replace(
+            cfg.base.prior,
+            xyz=tuple(float(v) for v in p[0:3]),
+            rpy=tuple(float(v) for v in pin.rpy.matrixToRpy(rotation)),
+            std_xyz=tuple(float(s) for s in std[0:3]),
+            std_rot=tuple(float(s) for s in std_rot),
+        )
+        changes["base"] = replace(cfg.base, prior=prior)
+        values[3:6] = 0.0
+    changes["segments"] = tuple(
+        replace(s, init=float(v), std=float(e)) for s, v, e in zip(cfg.segments, p[prm.segments], std[prm.segments])
+    )
+    offsets, offset_std = p[prm.offsets].reshape(-1, 3), std[prm.offsets].reshape(-1, 3)
+    changes["markers"] = tuple(
+        replace(m, offset=tuple(float(v) for v in o), std=float(e.max())) for m, o, e in zip(cfg.markers, offsets, offset_std)
+    )
+    return model.with_params(values, **changes)

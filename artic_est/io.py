@@ -1,0 +1,173 @@
+"""Results out.
+
+Calibrated YAML (`write_calibrated_yaml`): the input config schema, `urdf:` relative to the new
+file, every calibrated value as the initial value, every std the posterior std, and a
+`calibration:` block; `MarkerModel.from_yaml` (`--config`) loads it like any model.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import yaml
+
+from .config import ModelConfig, parse_config
+from .errors import ArticError
+
+if TYPE_CHECKING:  # the core never imports this module; only its type is named here
+    from .calibration import CalibrationResult
+
+# calibrated YAML --------------------------------------------------------------------------------
+
+_DECIMALS_M = 6  # lengths and offsets to 1e-6 m
+_DECIMALS_RAD = 7  # angles to 1e-7 rad
+_STD_DIGITS = 3  # significant digits of a std
+
+
+def _metres(x: float) -> float:
+    return round(float(x), _DECIMALS_M) + 0.0  # + 0.0: no "-0.0"
+
+
+def _radians(x: float) -> float:
+    return round(float(x), _DECIMALS_RAD) + 0.0
+
+
+def _std(x: float) -> float:
+    return float(f"{float(x):.{_STD_DIGITS}g}")
+
+
+def _number(x: float) -> float:
+    """A float kept readable: 6 significant digits."""
+    return float(f"{float(x):.6g}")
+
+
+def _flow(values) -> "_FlowList":
+    return _FlowList(values)
+
+
+class _FlowList(list):
+    """A list written in YAML flow style ([a, b, c])."""
+
+
+class _Dumper(yaml.SafeDumper):
+    """Safe YAML with short lists inline and mappings in insertion order."""
+
+
+_Dumper.add_representer(_FlowList, lambda dumper, data: dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=True))
+
+
+def calibrated_config_dict(result: "CalibrationResult", path: str | os.PathLike, config: ModelConfig | None = None) -> dict[str, Any]:
+    """The calibrated YAML as a mapping, for a file at `path`.
+
+    Args:
+        result: What `calibrate` returned; its model's config holds the calibrated values.
+        path: Where the file goes: `urdf:` is written relative to its folder.
+        config: The input model's config, whose name, joints, noise, rates and couplings are kept
+            (default: the calibrated model's own, which carries them over unchanged).
+    """
+    calibrated = result.model.config
+    config = calibrated if config is None else config
+    folder = Path(path).resolve().parent
+    try:
+        urdf = os.path.relpath(calibrated.urdf, folder)
+    except ValueError:  # another drive (Windows): keep it absolute
+        urdf = str(calibrated.urdf)
+    out: dict[str, Any] = {"name": config.name, "urdf": urdf}
+    base = calibrated.base
+    prior = base.prior
+    out["base"] = {
+        "link": base.link,
+        "mode": base.mode,
+        "prior": {
+            "xyz": _flow(_metres(v) for v in prior.xyz),
+            "rpy": _flow(_radians(v) for v in prior.rpy),
+            "std_xyz": _flow(_std(v) for v in prior.std_xyz),
+            "std_rot": _flow(_std(v) for v in prior.std_rot),
+        },
+    }
+    out["joints"] = _flow(config.joints)
+    if calibrated.segments:
+        out["segments"] = [
+            {
+                "joint": s.joint,
+                "axis": _flow(_number(a) for a in s.axis),
+                "init": min(max(_metres(s.init), s.min), s.max),
+                "min": float(s.min),
+                "max": float(s.max),
+                "std": _std(s.std),
+            }
+            for s in calibrated.segments
+        ]
+    out["markers"] = {
+        m.name: {"link": m.link, "offset": _flow(_metres(v) for v in m.offset), "std": _std(m.std)} for m in calibrated.markers
+    }
+    names = [m.name for m in config.markers]
+    stds = [float(s) for s in config.marker_std]
+    marker_std: Any = stds[0] if len(set(stds)) == 1 else {n: s for n, s in zip(names, stds)}
+    out["noise"] = {"marker_std": marker_std, "jerk_psd": {k: float(v) for k, v in config.jerk_psd.items()}}
+    out["rates"] = {"predict_hz": float(config.predict_hz)}
+    if config.couplings:
+        out["couplings"] = [{"joint": c.joint, "follows": c.follows, "ratio": float(c.ratio), "std": float(c.std)} for c in config.couplings]
+    out["calibration"] = {
+        "frames": _flow(int(i) for i in result.frames),
+        "rms_m": {n: _metres(r) if math.isfinite(r) else float("nan") for n, r in zip(result.model.marker_names, result.rms_m)},
+        "cost": _number(result.cost),
+        "solver_s": round(float(result.solver_s), 3),
+        "robust": result.robust,
+        "unidentified": list(result.unidentified),
+        "prior_decided": [n for n, flag in zip(result.model.params.names, result.prior_decided) if flag],
+        "at_bound": [n for n, flag in zip(result.model.params.names, result.at_bound) if flag],
+        "warnings": list(result.warnings),
+    }
+    return out
+
+
+def check_output_path(path: str | os.PathLike) -> Path:
+    """The folder of an output file to write, or ArticError if the file cannot go there (checked before long work)."""
+    target = Path(path)
+    folder = target.resolve().parent
+    if target.is_dir():
+        raise ArticError(f"{target}: is a folder; give a file name such as calib.yaml")
+    if not folder.is_dir():
+        raise ArticError(f"{target}: folder {folder} does not exist; create it first")
+    return folder
+
+
+def write_calibrated_yaml(path: str | os.PathLike, result: "CalibrationResult", config: ModelConfig | None = None) -> None:
+    """Write the calibrated model as a config YAML that `--config` loads back (DESIGN.md "Results out").
+
+    The text is checked to load as a valid config before it is written, to a temporary file beside
+    `path` that then replaces it: a failure leaves no partial file.
+
+    Args:
+        path: The YAML file to write.
+        result: What `calibrate` returned.
+        config: The input model's config (default: the calibrated model's, same keys kept).
+
+    Raises:
+        ArticError: the folder does not exist or the file cannot be written.
+    """
+    target = Path(path)
+    folder = check_output_path(target)
+    data = calibrated_config_dict(result, target, config)
+    header = f"# calibrated by artic-est from {len(result.frames)} frames; load with --config\n"
+    text = header + yaml.dump(data, Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=120)
+    parse_config(yaml.safe_load(text), target.resolve())  # never write a file that would not load back
+    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(temporary, target)
+    except OSError as error:
+        raise ArticError(f"{target}: cannot write ({error.strerror or error})") from None
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(temporary)
+
+
+__all__ = ["calibrated_config_dict", "check_output_path", "write_calibrated_yaml"]

@@ -1,0 +1,526 @@
+"""Live marker frames over UDP, one datagram per frame, and estimates published back over UDP.
+
+Marker datagram, binary (little-endian)::
+
+    offset  type            field
+    0       4 bytes         magic b"AEM1"
+    4       uint32          sequence number (+1 per frame; gaps are lost frames)
+    8       float64         timestamp [s]
+    16      uint32          n_markers
+    20      n × 3 float64   x, y, z per marker [m] in the model's marker order; NaN = missing
+
+Marker datagram, JSON (UTF-8): ``{"seq": 12, "t": 0.025, "markers": [[x, y, z], null, ...]}``
+(in the model's order, ``null`` = missing) or by name ``{"seq": 12, "t": 0.025, "markers":
+{"m1": [x, y, z], ...}}`` (absent or ``null`` = missing; unknown names are ignored).
+
+Estimate datagram (`UdpPublisher`), binary little-endian::
+
+    0       4 bytes         magic b"AEE1"
+    4       uint32          sequence number of the estimate (0, 1, 2 ...)
+    8       float64         time of the estimate [s] (the marker frame's timestamp)
+    16      uint32          nq
+    20      uint32          nv
+    24      nq float64      q (Pinocchio's layout: see artic_est.model)
+    ..      nv float64      q_std per tangent coordinate [rad] or [m]
+    ..      float64         nis (normalised innovation squared; 0 without an update)
+    ..      uint32          markers_used
+
+`UdpSource` counts and skips, never raising: malformed datagrams (bad magic, size, JSON, marker
+count, a non-finite time or an infinite coordinate), duplicates (a sequence number already seen),
+late ones (a sequence number below the newest, or a timestamp before the newest accepted frame);
+lost frames are the sequence numbers never seen between the first and the newest.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import socket
+import struct
+import threading
+import time as wallclock
+from collections import deque
+from dataclasses import dataclass
+from typing import Iterator, Sequence
+
+import numpy as np
+import numpy.typing as npt
+
+from ..errors import MarkerDataError
+from .base import MarkerData
+
+Array = npt.NDArray[np.float64]
+
+FRAME_MAGIC = b"AEM1"
+ESTIMATE_MAGIC = b"AEE1"
+FRAME_HEADER = struct.Struct("<4sIdI")  # magic, seq, t [s], n_markers: 20 bytes
+ESTIMATE_HEADER = struct.Struct("<4sIdII")  # magic, seq, t [s], nq, nv: 24 bytes
+ESTIMATE_TAIL = struct.Struct("<dI")  # nis, markers_used
+MAX_DATAGRAM = 65507
+"""Largest UDP payload over IPv4 [bytes]."""
+SEEN_WINDOW = 4096
+"""Sequence numbers remembered for duplicate detection; an older repeat counts as late."""
+POLL_S = 0.05
+"""How often a waiting receiver checks its stop event [s]."""
+
+
+class MalformedDatagram(ValueError):
+    """A datagram that is not a marker frame (internal: UdpSource counts and skips it)."""
+
+
+def parse_udp_url(url: str, what: str = "--source") -> tuple[str, int]:
+    """(host, port) of 'udp://HOST:PORT' (port 0 = any free port), or a one-line MarkerDataError."""
+    prefix = "udp://"
+    rest = url[len(prefix):] if url.startswith(prefix) else None
+    host, sep, port_text = (rest or "").rpartition(":")
+    if rest is None or not sep or not host or not port_text.isdigit() or int(port_text) > 65535:
+        raise MarkerDataError(f"{what}: {url!r} is not a UDP address; write udp://HOST:PORT, e.g. udp://127.0.0.1:9870")
+    return host.strip("[]"), int(port_text)
+
+
+# marker datagrams -----------------------------------------------------------------------------
+
+
+def encode_frame(seq: int, t: float, markers: npt.ArrayLike, fmt: str = "binary", labels: Sequence[str] | None = None) -> bytes:
+    """One marker datagram.
+
+    Args:
+        seq: Sequence number (uint32).
+        t: Timestamp [s].
+        markers: Positions (M, 3) [m], NaN = missing.
+        fmt: "binary", "json" (a list in marker order) or "json-names" (an object by label).
+        labels: The M marker names, for "json-names".
+    """
+    markers = np.asarray(markers, dtype=float).reshape(-1, 3)
+    if fmt == "binary":
+        return FRAME_HEADER.pack(FRAME_MAGIC, seq & 0xFFFFFFFF, float(t), len(markers)) + markers.astype("<f8").tobytes()
+    rows = [None if np.isnan(p).any() else [float(v) for v in p] for p in markers]
+    if fmt == "json":
+        body: object = rows
+    elif fmt == "json-names":
+        if labels is None or len(labels) != len(rows):
+            raise MarkerDataError(f"json-names needs one label per marker ({len(rows)}), got {labels!r}")
+        body = {name: row for name, row in zip(labels, rows)}
+    else:
+        raise MarkerDataError(f"format {fmt!r} is not a marker datagram format; write binary, json or json-names")
+    return json.dumps({"seq": int(seq), "t": float(t), "markers": body}).encode("utf-8")
+
+
+def _json_point(value: object) -> list[float]:
+    if value is None:
+        return [math.nan] * 3
+    if not isinstance(value, list) or len(value) != 3:
+        raise MalformedDatagram("a marker is not [x, y, z] or null")
+    point = [math.nan if v is None else v for v in value]
+    if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in point):
+        raise MalformedDatagram("a coordinate is not a number")
+    return [float(v) for v in point]
+
+
+def decode_frame(datagram: bytes, labels: Sequence[str], index: dict[str, int] | None = None) -> tuple[int, float, Array]:
+    """(seq, t [s], markers (M, 3) [m]) of a marker datagram (binary or JSON), or MalformedDatagram."""
+    m = len(labels)
+    if datagram[:4] == FRAME_MAGIC:
+        if len(datagram) < FRAME_HEADER.size:
+            raise MalformedDatagram("truncated header")
+        _, seq, t, n = FRAME_HEADER.unpack_from(datagram)
+        if n != m or len(datagram) != FRAME_HEADER.size + 24 * n:
+            raise MalformedDatagram(f"{n} markers in {len(datagram)} bytes, expected {m}")
+        markers = np.frombuffer(datagram, dtype="<f8", count=3 * n, offset=FRAME_HEADER.size).reshape(n, 3)
+    elif datagram[:1] in (b"{", b" ", b"\n", b"\t", b"\r"):
+        try:
+            message = json.loads(datagram.decode("utf-8"))
+        except (UnicodeDecodeError, ValueError):
+            raise MalformedDatagram("not JSON") from None
+        if not isinstance(message, dict) or not {"seq", "t", "markers"} <= message.keys():
+            raise MalformedDatagram("JSON without seq, t and markers")
+        seq, t, body = message["seq"], message["t"], message["markers"]
+        if isinstance(seq, bool) or not isinstance(seq, int) or not 0 <= seq <= 0xFFFFFFFF:
+            raise MalformedDatagram("seq is not a uint32")
+        if isinstance(t, bool) or not isinstance(t, (int, float)):
+            raise MalformedDatagram("t is not a number")
+        if isinstance(body, list):
+            if len(body) != m:
+                raise MalformedDatagram(f"{len(body)} markers, expected {m}")
+            markers = np.array([_json_point(p) for p in body], dtype=float).reshape(m, 3)
+        elif isinstance(body, dict):
+            index = index if index is not None else {name: i for i, name in enumerate(labels)}
+            markers = np.full((m, 3), np.nan)
+            for name, p in body.items():
+                if name in index:
+                    markers[index[name]] = _json_point(p)
+        else:
+            raise MalformedDatagram("markers is neither a list nor an object")
+        t = float(t)
+    else:
+        raise MalformedDatagram("unknown magic")
+    if not math.isfinite(t):
+        raise MalformedDatagram("non-finite timestamp")
+    if np.isinf(markers).any():
+        raise MalformedDatagram("infinite coordinate")
+    return int(seq), float(t), markers
+
+
+@dataclass
+class UdpCounts:
+    """What a UdpSource saw (mutable counters).
+
+    Attributes:
+        received: Frames accepted and yielded.
+        lost: Sequence numbers never seen between the first and the newest.
+        late: Datagrams skipped for arriving after a newer frame (seq or timestamp backwards).
+        duplicate: Datagrams skipped for repeating a sequence number already seen.
+        malformed: Datagrams skipped for not being a valid marker frame.
+    """
+
+    received: int = 0
+    lost: int = 0
+    late: int = 0
+    duplicate: int = 0
+    malformed: int = 0
+
+    @property
+    def skipped(self) -> int:
+        """Datagrams that arrived but were not used: late + duplicate + malformed."""
+        return self.late + self.duplicate + self.malformed
+
+    @property
+    def datagrams(self) -> int:
+        """Datagrams that arrived: received + skipped."""
+        return self.received + self.skipped
+
+    def summary(self) -> str:
+        """One line: received, lost, late, duplicate, malformed."""
+        return (
+            f"received {self.received}, lost {self.lost}, late {self.late}, "
+            f"duplicate {self.duplicate}, malformed {self.malformed}"
+        )
+
+
+class UdpSource:
+    """A `MarkerSource` receiving one marker frame per datagram (binary or JSON, see the module doc).
+
+    Iterating yields (time [s], markers (M, 3) [m]) for each accepted frame, in arrival order with
+    non-decreasing times; it ends when `stop` is set, `seconds` have passed since the socket was
+    opened, or no datagram arrives for `timeout` seconds (before the first one too).
+
+    Args:
+        url: 'udp://HOST:PORT' to bind; port 0 picks a free port (see `url` afterwards).
+        labels: Marker names in model order (JSON frames by name are matched to them).
+        n_markers: Instead of labels: the marker count (labels become m0, m1, ...).
+        timeout: Idle time that ends the stream [s].
+        rate: Nominal frame rate [Hz], for MarkerSource users; 0 = unknown.
+        seconds: End the stream this long after opening [s]; None = no limit.
+        stop: Ends the stream when set (e.g. from a signal handler).
+
+    Attributes:
+        counts: UdpCounts, updated as datagrams arrive.
+        last_receive_s: time.perf_counter() when the newest datagram's recvfrom returned [s].
+    """
+
+    def __init__(
+        self,
+        url: str,
+        labels: Sequence[str] | None = None,
+        n_markers: int | None = None,
+        timeout: float = 10.0,
+        rate: float = 0.0,
+        seconds: float | None = None,
+        stop: threading.Event | None = None,
+    ) -> None:
+        if labels is None:
+            if n_markers is None or n_markers < 1:
+                raise MarkerDataError("UdpSource: give the marker labels or n_markers >= 1")
+            labels = [f"m{i}" for i in range(n_markers)]
+        if not timeout > 0:
+            raise MarkerDataError(f"timeout: {timeout} s is not > 0; give the idle time that ends the stream in s")
+        self.labels: tuple[str, ...] = tuple(labels)
+        self.rate: float = float(rate)
+        self.timeout = float(timeout)
+        self.seconds = seconds
+        self.stop = stop if stop is not None else threading.Event()
+        self.counts = UdpCounts()
+        self.last_receive_s = math.nan
+        self._index = {name: i for i, name in enumerate(self.labels)}
+        host, port = parse_udp_url(url)
+        self._socket = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+            self._socket.bind((host, port))
+        except OSError as error:
+            self._socket.close()
+            raise MarkerDataError(f"--source: cannot listen on {url} ({error.strerror or error}); pick another port") from None
+        bound_host, bound_port = self._socket.getsockname()[:2]
+        self.url = f"udp://{bound_host}:{bound_port}"
+        self._opened = wallclock.monotonic()
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """(host, port) the socket is bound to."""
+        return self._socket.getsockname()[:2]
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._socket.close()
+
+    def __enter__(self) -> "UdpSource":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __iter__(self) -> Iterator[tuple[float, Array]]:
+        sock, counts, labels, index = self._socket, self.counts, self.labels, self._index
+        seen: set[int] = set()
+        order: deque[int] = deque()
+        first = newest = -1
+        newest_t = -math.inf
+        unique = 0
+        deadline = math.inf if self.seconds is None else self._opened + self.seconds
+        idle_since = wallclock.monotonic()
+        buffer = bytearray(MAX_DATAGRAM)
+        view = memoryview(buffer)
+        sock.settimeout(POLL_S)
+        while not self.stop.is_set():
+            try:
+                size = sock.recv_into(buffer)
+            except (socket.timeout, InterruptedError):
+                now = wallclock.monotonic()
+                if now >= deadline or now - idle_since >= self.timeout:
+                    return
+                continue
+            except OSError:
+                if self.stop.is_set():
+                    return
+                raise
+            self.last_receive_s = wallclock.perf_counter()
+            idle_since = wallclock.monotonic()
+            if idle_since >= deadline:
+                return
+            try:
+                seq, t, markers = decode_frame(bytes(view[:size]), labels, index)
+            except MalformedDatagram:
+                counts.malformed += 1
+                continue
+            if seq in seen:
+                counts.duplicate += 1
+                continue
+            if first >= 0 and (seq < newest or t < newest_t):
+                counts.late += 1
+                if seq > first:  # it arrived, too late to use: not lost
+                    unique += 1
+                    self._remember(seq, seen, order)
+                    newest = max(newest, seq)
+                    counts.lost = newest - first + 1 - unique
+                continue
+            if first < 0:
+                first = seq
+            newest, newest_t = seq, t
+            unique += 1
+            self._remember(seq, seen, order)
+            counts.lost = newest - first + 1 - unique
+            counts.received += 1
+            yield t, markers
+
+    @staticmethod
+    def _remember(seq: int, seen: set[int], order: deque[int]) -> None:
+        seen.add(seq)
+        order.append(seq)
+        if len(order) > SEEN_WINDOW:
+            seen.discard(order.popleft())
+
+
+# the sender -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class StreamCounts:
+    """What `stream_markers` sent.
+
+    Attributes:
+        frames: Marker frames of the recording.
+        sent: Marker frames sent (frames - dropped).
+        dropped: Frames deliberately not sent (`loss`).
+        duplicated: Frames sent twice (`duplicate`).
+        reordered: Frames sent after their successor (`reorder`).
+        garbage: Malformed datagrams sent (`garbage`).
+        datagrams: Every datagram sent.
+        dropped_seqs: The sequence numbers dropped.
+    """
+
+    frames: int
+    sent: int
+    dropped: int
+    duplicated: int
+    reordered: int
+    garbage: int
+    datagrams: int
+    dropped_seqs: tuple[int, ...] = ()
+
+
+def _garbage(rng: np.random.Generator, frame: bytes, n_markers: int) -> bytes:
+    """A malformed datagram: random bytes, a truncated frame, a wrong marker count or broken JSON."""
+    kind = int(rng.integers(5))
+    if kind == 0:
+        return bytes(rng.integers(0, 256, int(rng.integers(1, 200)), dtype=np.uint8)).replace(b"AEM1", b"AEMX")
+    if kind == 1:
+        return frame[: int(rng.integers(1, len(frame)))]
+    if kind == 2:
+        return FRAME_HEADER.pack(FRAME_MAGIC, 0, 0.0, n_markers + 1) + b"\0" * 24 * (n_markers + 1)
+    if kind == 3:
+        return b'{"seq": 1, "t": 0.0, "markers": [[0, 0'
+    return json.dumps({"seq": 1, "t": 0.0, "markers": [[0.0, 0.0, 0.0]] * (n_markers + 2)}).encode()
+
+
+def stream_markers(
+    url: str,
+    data: MarkerData,
+    fmt: str = "binary",
+    realtime: bool = True,
+    loss: float = 0.0,
+    garbage: float = 0.0,
+    duplicate: float = 0.0,
+    reorder: float = 0.0,
+    seed: int = 0,
+    stop: threading.Event | None = None,
+) -> StreamCounts:
+    """Send a recording to url, one datagram per frame, paced at its timestamps (real time).
+
+    Args:
+        url: 'udp://HOST:PORT' of the receiver.
+        data: The frames (markers in the receiver's order); sequence numbers are the frame indices.
+        fmt: "binary", "json" or "json-names".
+        realtime: Pace frames at their timestamps; False sends as fast as possible.
+        loss: Probability that a frame is not sent (for tests).
+        garbage: Probability that a malformed datagram follows a frame (for tests).
+        duplicate: Probability that a frame is sent twice (for tests).
+        reorder: Probability that a frame is held and sent after the next one (for tests).
+        seed: Seed of the injections.
+        stop: Ends the stream early when set.
+    """
+    for name, p in (("loss", loss), ("garbage", garbage), ("duplicate", duplicate), ("reorder", reorder)):
+        if not 0 <= p <= 1:
+            raise MarkerDataError(f"--{name}: {p} is not a probability in [0, 1]")
+    host, port = parse_udp_url(url, "--stream")
+    rng = np.random.default_rng(seed)
+    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
+    n_markers = data.markers.shape[1]
+    dropped: list[int] = []
+    sent = duplicated = reordered = junk = datagrams = 0
+    held: bytes | None = None
+    start = wallclock.perf_counter()
+    try:
+        for k, (t, frame) in enumerate(data):
+            if stop is not None and stop.is_set():
+                break
+            if realtime:
+                delay = start + (t - data.times[0]) - wallclock.perf_counter()
+                if delay > 0:
+                    wallclock.sleep(delay)
+            if rng.random() < loss:
+                dropped.append(k)
+                continue
+            message = encode_frame(k, t, frame, fmt, data.labels)
+            out = [message]
+            if rng.random() < duplicate:
+                out.append(message)
+                duplicated += 1
+            elif held is None and k + 1 < len(data) and rng.random() < reorder:
+                held = message  # sent after the next frame
+                reordered += 1
+                sent += 1
+                continue
+            if held is not None:
+                out.append(held)
+                held = None
+            if rng.random() < garbage:
+                out.append(_garbage(rng, message, n_markers))
+                junk += 1
+            for datagram in out:
+                sock.sendto(datagram, (host, port))
+            datagrams += len(out)
+            sent += 1
+        if held is not None:
+            sock.sendto(held, (host, port))
+            datagrams += 1
+    finally:
+        sock.close()
+    return StreamCounts(len(data), sent, len(dropped), duplicated, reordered, junk, datagrams, tuple(dropped))
+
+
+# the publisher --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class EstimateDatagram:
+    """A decoded estimate datagram.
+
+    Attributes:
+        seq: Sequence number.
+        time: Time of the estimate [s].
+        q: Configuration (nq,).
+        q_std: Std per tangent coordinate (nv,).
+        nis: Normalised innovation squared.
+        markers_used: Markers that updated the state.
+    """
+
+    seq: int
+    time: float
+    q: Array
+    q_std: Array
+    nis: float
+    markers_used: int
+
+
+def decode_estimate(datagram: bytes) -> EstimateDatagram:
+    """Read an estimate datagram (layout in the module doc); MalformedDatagram if it is not one."""
+    if len(datagram) < ESTIMATE_HEADER.size or datagram[:4] != ESTIMATE_MAGIC:
+        raise MalformedDatagram("not an estimate datagram")
+    _, seq, t, nq, nv = ESTIMATE_HEADER.unpack_from(datagram)
+    if len(datagram) != ESTIMATE_HEADER.size + 8 * (nq + nv) + ESTIMATE_TAIL.size:
+        raise MalformedDatagram("estimate datagram of the wrong size")
+    values = np.frombuffer(datagram, dtype="<f8", count=nq + nv, offset=ESTIMATE_HEADER.size)
+    nis, used = ESTIMATE_TAIL.unpack_from(datagram, ESTIMATE_HEADER.size + 8 * (nq + nv))
+    return EstimateDatagram(seq, t, values[:nq].copy(), values[nq:].copy(), nis, used)
+
+
+class UdpPublisher:
+    """Sends each estimate as one binary datagram (layout in the module doc) to 'udp://HOST:PORT'.
+
+    `send` packs into a preallocated buffer and never blocks (a full socket buffer drops the
+    datagram and counts it in `dropped`).
+    """
+
+    def __init__(self, url: str, nq: int, nv: int) -> None:
+        self.url = url
+        self._address = parse_udp_url(url, "--publish")
+        self._socket = socket.socket(socket.AF_INET6 if ":" in self._address[0] else socket.AF_INET, socket.SOCK_DGRAM)
+        self._socket.setblocking(False)
+        self.nq, self.nv = nq, nv
+        self._buffer = bytearray(ESTIMATE_HEADER.size + 8 * (nq + nv) + ESTIMATE_TAIL.size)
+        self._values = np.frombuffer(self._buffer, dtype="<f8", count=nq + nv, offset=ESTIMATE_HEADER.size)
+        self._tail = ESTIMATE_HEADER.size + 8 * (nq + nv)
+        self.sent = 0
+        self.dropped = 0
+
+    def send(self, estimate) -> None:
+        """Send an `ekf.Estimate` (time, q, q_std, nis, used)."""
+        ESTIMATE_HEADER.pack_into(self._buffer, 0, ESTIMATE_MAGIC, self.sent & 0xFFFFFFFF, estimate.time, self.nq, self.nv)
+        self._values[: self.nq] = estimate.q
+        self._values[self.nq :] = estimate.q_std
+        ESTIMATE_TAIL.pack_into(self._buffer, self._tail, estimate.nis, int(np.count_nonzero(estimate.used)))
+        try:
+            self._socket.sendto(self._buffer, self._address)
+        except (BlockingIOError, InterruptedError):
+            self.dropped += 1
+        self.sent += 1
+
+    def close(self) -> None:
+        """Close the socket."""
+        self._socket.close()
+
+    def __enter__(self) -> "UdpPublisher":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,161 @@
+"""Calibration accuracy and speed: the paper's Fig. 3 experiment on the index finger, and how it scales.
+
+Accuracy: one subject (a fixed truth: phalanx lengths 10-20 % off the plugin's prior, marker
+offsets ~4 mm off, the base a few mm / degrees off), `--reps` recordings of `--frames` random
+poses inside the joint limits with `--noise` Gaussian marker noise, each calibrated from the
+plugin's prior. Per identifiable parameter (not prior-decided in most repetitions): the RMS error
+over the repetitions beside the Cramér-Rao floor, sqrt of the mean over the repetitions of
+diag((I + P)^-1), I the Fisher information at the truth for the same poses (poses eliminated),
+P the prior's. Goal: error <= 1.2 x floor.
+
+Speed: the wall time of `calibrate` (frame seeding, solve, covariance, identifiability) for 20
+frames (goal <= 0.2 s; the paper: under 60 s in MATLAB) and for `--large` frame counts
+(goal <= 10 s at 2,000), with the error of the lengths there.
+
+BLAS threads are set to 1 (OPENBLAS_NUM_THREADS, unless already set): the matrices are small,
+and threads only add waits on a busy machine.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads BLAS
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import shlex  # noqa: E402
+import sys  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from artic_est.calibration import calibrate  # noqa: E402
+from artic_est.identifiability import frame_information  # noqa: E402
+from artic_est.model import MarkerModel  # noqa: E402
+
+
+def perturbed_truth(model: MarkerModel, rng: np.random.Generator) -> np.ndarray:
+    """The subject: lengths 10-20 % off the prior, offsets ~4 mm off, the base ~5 mm / ~3 deg off."""
+    prm = model.params
+    truth = model.p.copy()
+    n_seg = prm.segments.stop - prm.segments.start
+    truth[prm.segments] *= 1 + rng.choice([-1, 1], n_seg) * rng.uniform(0.1, 0.2, n_seg)
+    truth[prm.offsets] += rng.normal(0.0, 0.004, prm.offsets.stop - prm.offsets.start)
+    truth[prm.base] += np.r_[rng.normal(0.0, 0.005, 3), rng.normal(0.0, 0.05, 3)]
+    return truth
+
+
+def experiment(model: MarkerModel, truth: np.ndarray, frames: int, reps: int, noise: float, seed: int) -> dict:
+    """`reps` calibrations of `frames` random poses: estimates, times, Cramér-Rao variances, prior-decided flags."""
+    true_model = model.with_params(truth)
+    free = model.params.std > 0
+    prior_info = np.diag(1.0 / model.params.std[free] ** 2)
+    estimates, times, floors, flags, iterations = [], [], [], [], []
+    for r in range(reps):
+        rng = np.random.default_rng(seed + 1 + r)
+        qs = np.array([true_model.random_configuration(rng, 0.05) for _ in range(frames)])
+        clean = np.array([true_model.positions(q) for q in qs])
+        result = calibrate(model, clean + rng.normal(0.0, noise, clean.shape), frames=np.arange(frames))
+        information = frame_information(true_model, truth, qs)[np.ix_(free, free)]
+        floor = np.zeros(len(truth))
+        floor[free] = np.diag(np.linalg.inv(information + prior_info))
+        estimates.append(result.params)
+        times.append(result.solver_s)
+        floors.append(floor)
+        flags.append(result.prior_decided)
+        iterations.append(result.iterations)
+    return {
+        "estimates": np.array(estimates),
+        "times": np.array(times),
+        "floor_var": np.array(floors),
+        "prior_decided": np.array(flags),
+        "iterations": np.array(iterations),
+    }
+
+
+def summarise(model: MarkerModel, truth: np.ndarray, run: dict) -> list[dict]:
+    """Per free parameter: RMS error, Cramér-Rao floor, their ratio, identifiable or not."""
+    rows = []
+    errors = run["estimates"] - truth
+    for k, name in enumerate(model.params.names):
+        if model.params.std[k] == 0:
+            continue
+        rms = float(np.sqrt(np.mean(errors[:, k] ** 2)))
+        floor = float(np.sqrt(np.mean(run["floor_var"][:, k])))
+        identifiable = bool(np.mean(run["prior_decided"][:, k]) <= 0.5)
+        rows.append({"parameter": name, "unit": model.params.units[k], "rms": rms, "floor": floor, "ratio": rms / floor, "identifiable": identifiable})
+    return rows
+
+
+def scale(unit: str) -> tuple[float, str]:
+    return (1000.0, "mm") if unit == "m" else (np.degrees(1.0), "deg")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--reps", type=int, default=100, help="repetitions of the accuracy experiment (default 100)")
+    parser.add_argument("--frames", type=int, default=20, help="frames per calibration (default 20)")
+    parser.add_argument("--noise", type=float, default=0.003, metavar="M", help="marker noise std in m (default 0.003)")
+    parser.add_argument("--large", type=int, nargs="*", default=[200, 2000], metavar="N", help="frame counts of the scaling runs (default 200 2000)")
+    parser.add_argument("--large-reps", type=int, default=3, help="repetitions of each scaling run (default 3)")
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    parser.add_argument("--save", metavar="OUT.json", help="write the results as JSON")
+    args = parser.parse_args()
+
+    model = MarkerModel.from_plugin("index_finger")
+    truth = perturbed_truth(model, np.random.default_rng(args.seed))
+    calibrate(model, np.array([model.positions(model.random_configuration(np.random.default_rng(1))) for _ in range(20)]))  # warm-up (numba)
+
+    print(f"`python benchmarks/{os.path.basename(__file__)} {shlex.join(sys.argv[1:])}`\n")
+    run = experiment(model, truth, args.frames, args.reps, args.noise, args.seed)
+    rows = summarise(model, truth, run)
+    print(f"Index finger, {args.reps} repetitions x {args.frames} frames, {1000 * args.noise:g} mm noise: "
+          f"RMS error against the Cramér-Rao floor (goal <= 1.2 x floor for every identifiable parameter)\n")
+    print("| parameter | RMS error | C-R floor | ratio | |")
+    print("|---|---:|---:|---:|---|")
+    for row in rows:
+        factor, unit = scale(row["unit"])
+        note = "" if row["identifiable"] else "prior-decided (excluded)"
+        print(f"| {row['parameter']} | {factor * row['rms']:.2f} {unit} | {factor * row['floor']:.2f} {unit} | {row['ratio']:.2f} | {note} |")
+    identifiable = [r for r in rows if r["identifiable"]]
+    worst = max(identifiable, key=lambda r: r["ratio"])
+    met = sum(r["ratio"] <= 1.2 for r in identifiable)
+    print(f"\nworst identifiable ratio {worst['ratio']:.2f} ({worst['parameter']}); {met} of {len(identifiable)} within 1.2 x floor; "
+          f"median ratio {np.median([r['ratio'] for r in identifiable]):.2f}")
+
+    times = {args.frames: run["times"]}
+    scaling = {}
+    for n in args.large:
+        big = experiment(model, truth, n, args.large_reps, args.noise, args.seed + 10_000 * n)
+        times[n] = big["times"]
+        scaling[n] = summarise(model, truth, big)
+    print("\nSolve time (`calibrate` wall time: seeding, solve, covariance, identifiability) and length errors\n")
+    print("| frames | runs | median s | max s | pip_flex.length RMS / floor | dip_flex.length RMS / floor | worst ratio |")
+    print("|---:|---:|---:|---:|---:|---:|---:|")
+    for n, t in times.items():
+        table_rows = rows if n == args.frames else scaling[n]
+        lengths = {r["parameter"]: r for r in table_rows}
+        cells = [f"{1000 * lengths[k]['rms']:.2f} / {1000 * lengths[k]['floor']:.2f} mm" for k in ("pip_flex.length", "dip_flex.length")]
+        worst_n = max(r["ratio"] for r in table_rows if r["identifiable"])
+        print(f"| {n} | {len(t)} | {np.median(t):.3f} | {np.max(t):.3f} | {cells[0]} | {cells[1]} | {worst_n:.2f} |")
+    print(f"\n{platform.processor() or platform.machine()}, Python {platform.python_version()}, "
+          f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
+
+    if args.save:
+        with open(args.save, "w") as f:
+            json.dump(
+                {
+                    "command": shlex.join(sys.argv),
+                    "accuracy": rows,
+                    "times_s": {str(n): t.tolist() for n, t in times.items()},
+                    "scaling": {str(n): r for n, r in scaling.items()},
+                    "python": platform.python_version(),
+                },
+                f,
+                indent=2,
+            )
+
+
+if __name__ == "__main__":
+    main()

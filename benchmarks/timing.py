@@ -1,0 +1,125 @@
+"""Timing, saving and comparing for the benchmarks (mink's bench style): per-call samples in µs.
+
+`measure(fn)` warms up, then times every call of `fn` on its own with `perf_counter` (garbage
+collection off) over several runs, and keeps median / p95 / p99. `save` writes the results with
+the command line and the versions; `compare` prints two saved runs side by side.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import platform
+import shlex
+import sys
+import time
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Stats:
+    """Per-call time statistics in [µs] over n calls (runs × calls per run)."""
+
+    median_us: float
+    p95_us: float
+    p99_us: float
+    mean_us: float
+    best_us: float  # the lowest per-run median: the figure least disturbed by other processes
+    spread_us: float  # max - min of the per-run medians: how noisy the machine was
+    n: int
+
+    @classmethod
+    def of(cls, samples_s: np.ndarray, runs: int) -> "Stats":
+        us = 1e6 * np.asarray(samples_s, float)
+        medians = [np.median(r) for r in np.array_split(us, runs)]
+        return cls(
+            float(np.median(us)),
+            float(np.percentile(us, 95)),
+            float(np.percentile(us, 99)),
+            float(us.mean()),
+            float(min(medians)),
+            float(max(medians) - min(medians)),
+            len(us),
+        )
+
+
+def measure(fn: Callable[[], object], calls: int = 2000, runs: int = 5, warmup: int = 200) -> Stats:
+    """Time `calls` × `runs` calls of fn() one by one, after `warmup` untimed calls."""
+    for _ in range(warmup):
+        fn()
+    clock = time.perf_counter
+    samples = np.empty(calls * runs)
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        for k in range(calls * runs):
+            t0 = clock()
+            fn()
+            samples[k] = clock() - t0
+    finally:
+        if enabled:
+            gc.enable()
+    return Stats.of(samples, runs)
+
+
+def command_line() -> str:
+    """The command that ran this benchmark, for the report."""
+    return "python " + " ".join(shlex.quote(a) for a in sys.argv)
+
+
+def environment() -> dict:
+    """Versions and machine, saved beside the figures."""
+    import numba
+    import pinocchio
+
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "pinocchio": pinocchio.__version__,
+        "numba": numba.__version__,
+        "machine": platform.processor() or platform.machine(),
+        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+
+
+def table(headers: list[str], rows: list[list]) -> str:
+    """A markdown table; floats with 4 significant digits."""
+
+    def cell(v) -> str:
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def save(path: str, results: dict[str, Stats], extra: dict | None = None) -> None:
+    """Write results (name -> Stats) with the command line, the environment and `extra` as JSON."""
+    out = {
+        "command": command_line(),
+        "environment": environment(),
+        "results": {k: asdict(v) for k, v in results.items()},
+        "extra": extra or {},
+    }
+    with open(path, "w") as f:
+        json.dump(out, f, indent=2)
+    print(f"saved {path}")
+
+
+def compare(path_a: str, path_b: str) -> str:
+    """Markdown table of the median and p99 of every result in both files, with b / a ratios."""
+    with open(path_a) as f:
+        a = json.load(f)["results"]
+    with open(path_b) as f:
+        b = json.load(f)["results"]
+    rows = []
+    for name in a:
+        if name in b:
+            ma, mb = a[name]["median_us"], b[name]["median_us"]
+            pa, pb = a[name]["p99_us"], b[name]["p99_us"]
+            rows.append([name, ma, mb, mb / ma, pa, pb, pb / pa])
+    headers = ["case", "median a µs", "median b µs", "b/a", "p99 a µs", "p99 b µs", "b/a"]
+    return f"a = {path_a}, b = {path_b}\n\n" + table(headers, rows)

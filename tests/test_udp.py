@@ -1,0 +1,254 @@
+"""Live UDP: datagram layouts, counting of lost / late / duplicate / malformed, tracking over loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from artic_est.cli import main
+from artic_est.ekf import JerkEKF
+from artic_est.errors import MarkerDataError
+from artic_est.model import MarkerModel
+from artic_est.sources.sim import simulate
+from artic_est.sources.udp import (
+    MalformedDatagram,
+    UdpPublisher,
+    UdpSource,
+    decode_estimate,
+    decode_frame,
+    encode_frame,
+    parse_udp_url,
+    stream_markers,
+)
+from artic_est.tracking import filter_recording, filter_source, tracking_errors
+
+from conftest import INDEX_FINGER, ROOT, assert_close
+
+LABELS = ("a", "b", "c")
+SETTLE_S = 0.2  # the filter's convergence from its first-frame IK
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+def _frame(seed: int = 0) -> np.ndarray:
+    markers = np.random.default_rng(seed).normal(size=(3, 3))
+    markers[1] = np.nan
+    return markers
+
+
+@pytest.mark.parametrize("fmt", ["binary", "json", "json-names"])
+def test_frame_round_trip(fmt: str) -> None:
+    markers = _frame()
+    seq, t, decoded = decode_frame(encode_frame(7, 0.125, markers, fmt, LABELS), LABELS)
+    assert (seq, t) == (7, 0.125)
+    assert np.isnan(decoded[1]).all()
+    assert_close(decoded[[0, 2]], markers[[0, 2]], atol=0)
+
+
+def test_binary_layout_is_the_documented_one() -> None:
+    markers = _frame()
+    datagram = encode_frame(0xFFFFFFFF, 1.5, markers)
+    assert datagram[:4] == b"AEM1" and len(datagram) == 20 + 3 * 24
+    assert int.from_bytes(datagram[4:8], "little") == 0xFFFFFFFF
+    assert np.frombuffer(datagram[8:16], "<f8")[0] == 1.5
+    assert int.from_bytes(datagram[16:20], "little") == 3
+    assert_close(np.frombuffer(datagram[20:], "<f8").reshape(3, 3)[0], markers[0], atol=0)
+
+
+def test_json_by_name_ignores_unknown_names_and_misses_absent_ones() -> None:
+    message = json.dumps({"seq": 3, "t": 0.5, "markers": {"c": [1, 2, 3], "zz": [0, 0, 0], "a": None}}).encode()
+    _, _, markers = decode_frame(message, LABELS)
+    assert np.isnan(markers[:2]).all()
+    assert_close(markers[2], [1, 2, 3], atol=0)
+
+
+MALFORMED = [
+    b"",
+    b"AEM1",
+    b"XXXX" + bytes(80),
+    encode_frame(1, 0.0, np.zeros((4, 3))),  # wrong marker count
+    encode_frame(1, 0.0, np.zeros((3, 3)))[:-1],  # truncated
+    encode_frame(1, float("inf"), np.zeros((3, 3))),
+    encode_frame(1, 0.0, np.full((3, 3), np.inf)),
+    b'{"seq": 1, "t": 0.0}',
+    b'{"seq": -1, "t": 0.0, "markers": [null, null, null]}',
+    b'{"seq": true, "t": 0.0, "markers": [null, null, null]}',
+    b'{"seq": 1, "t": "now", "markers": [null, null, null]}',
+    b'{"seq": 1, "t": 0.0, "markers": [[1, 2], null, null]}',
+    b'{"seq": 1, "t": 0.0, "markers": [["x", 2, 3], null, null]}',
+    b'{"seq": 1, "t": 0.0, "markers": 5}',
+    b"[1, 2, 3]",
+    b"{\xff\xfe",
+]
+
+
+@pytest.mark.parametrize("datagram", MALFORMED)
+def test_malformed_datagrams_raise_malformed(datagram: bytes) -> None:
+    with pytest.raises(MalformedDatagram):
+        decode_frame(datagram, LABELS)
+
+
+def _send_all(url: str, datagrams) -> None:
+    host, port = parse_udp_url(url)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for datagram in datagrams:
+            sock.sendto(datagram, (host, port))
+
+
+@pytest.mark.timeout(20)
+def test_source_counts_and_skips_without_crashing() -> None:
+    source = UdpSource("udp://127.0.0.1:0", LABELS, timeout=0.3)
+    frame = np.zeros((3, 3))
+    seqs_and_times = [(0, 0.0), (1, 0.01), (1, 0.01), (3, 0.03), (2, 0.02), (5, 0.05), (6, 0.04), (7, 0.07)]
+    datagrams = [encode_frame(s, t, frame) for s, t in seqs_and_times] + MALFORMED
+    with source:
+        _send_all(source.url, datagrams)
+        times = [t for t, _ in source]
+    counts = source.counts
+    assert times == [0.0, 0.01, 0.03, 0.05, 0.07]  # 1 duplicate, 2 and 6 late (seq / timestamp backwards)
+    assert (counts.received, counts.duplicate, counts.late, counts.malformed) == (5, 1, 2, len(MALFORMED))
+    assert counts.lost == 1  # seq 4 never came; the late 2 and 6 did arrive
+    assert counts.datagrams == len(datagrams)
+
+
+@pytest.mark.timeout(60)
+def test_loopback_tracking_with_loss_and_garbage(finger: MarkerModel) -> None:
+    """Sender and tracker on loopback: every datagram accounted for, estimates close to the truth."""
+    data, truth = simulate(finger, seconds=1.5, rate=480, noise=0.003, seed=3)
+    source = UdpSource("udp://127.0.0.1:0", finger.marker_names, timeout=1.0, seconds=30)
+    sent = {}
+    sender = threading.Thread(
+        target=lambda: sent.update(
+            counts=stream_markers(source.url, data, loss=0.05, garbage=0.05, duplicate=0.02, reorder=0.02, seed=1)
+        )
+    )
+    with source:
+        sender.start()
+        track, _ = filter_source(finger, source)
+        sender.join(timeout=10)
+    stream, counts = sent["counts"], source.counts
+    injected = stream.garbage + stream.duplicated + stream.reordered
+    assert injected > 0 and stream.dropped > 0
+    assert counts.received + counts.skipped == stream.datagrams
+    assert counts.skipped >= injected
+    assert counts.malformed == stream.garbage and counts.duplicate == stream.duplicated
+    assert counts.late == stream.reordered
+    last_seq = round(track.time[-1] * data.rate)  # drops after the last frame received cannot be seen
+    assert counts.lost == sum(1 for s in stream.dropped_seqs if s < last_seq)
+    assert len(track) == counts.received
+    settled = track.time > SETTLE_S
+    errors = tracking_errors(finger, track, truth.time, truth.q)[settled]
+    coverage = np.mean(np.abs(errors) <= 2 * track.q_std[settled], axis=0)
+    assert np.all(coverage > 0.8), coverage  # errors within the filter's own 2σ
+    offline, _ = filter_recording(finger, data)  # every frame, no loss: what the filter can do
+    offline_errors = tracking_errors(finger, offline, truth.time, truth.q)[offline.time > SETTLE_S]
+    rmse, offline_rmse = (np.sqrt(np.mean(e**2, axis=0)) for e in (errors, offline_errors))
+    assert np.all(rmse < 1.5 * offline_rmse + np.radians(0.5)), np.degrees([rmse, offline_rmse])
+
+
+@pytest.mark.timeout(20)
+def test_publisher_sends_the_documented_layout(finger: MarkerModel) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as receiver:
+        receiver.bind(("127.0.0.1", 0))
+        receiver.settimeout(5)
+        port = receiver.getsockname()[1]
+        ekf = JerkEKF(finger)
+        q = finger.neutral()
+        estimate = ekf.step(0.25, finger.positions(q))
+        with UdpPublisher(f"udp://127.0.0.1:{port}", finger.nq, finger.nv) as publisher:
+            publisher.send(estimate)
+            publisher.send(estimate)
+        first, second = decode_estimate(receiver.recv(65536)), decode_estimate(receiver.recv(65536))
+    assert (first.seq, second.seq) == (0, 1)
+    assert first.time == 0.25 and first.markers_used == int(estimate.used.sum()) == finger.n_markers
+    assert_close(first.q, estimate.q, atol=0)
+    assert_close(first.q_std, estimate.q_std, atol=0)
+    assert first.nis == estimate.nis
+    with pytest.raises(MalformedDatagram):
+        decode_estimate(encode_frame(0, 0.0, np.zeros((3, 3))))
+
+
+@pytest.mark.parametrize("url", ["127.0.0.1:9870", "udp://127.0.0.1", "udp://:9870", "udp://127.0.0.1:99999", "tcp://127.0.0.1:1"])
+def test_bad_urls_are_one_line_errors(url: str) -> None:
+    with pytest.raises(MarkerDataError, match="udp://HOST:PORT"):
+        parse_udp_url(url)
+
+
+def _read_until(stream, prefix: str, deadline: float) -> str:
+    lines = []
+    while time.monotonic() < deadline:
+        line = stream.readline()
+        if not line:
+            break
+        lines.append(line)
+        if line.startswith(prefix):
+            return line
+    raise AssertionError(f"no line starting with {prefix!r} in {lines}")
+
+
+@pytest.mark.timeout(90)
+def test_sigterm_ends_live_tracking_with_a_complete_file(tmp_path, finger: MarkerModel) -> None:
+    """The CLI tracks from UDP and publishes; SIGTERM stops it cleanly: counts printed, file complete."""
+    out = tmp_path / "live.csv"
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.settimeout(10)
+    publish = f"udp://127.0.0.1:{receiver.getsockname()[1]}"
+    command = [sys.executable, "-m", "artic_est.cli", "track", "--config", str(INDEX_FINGER), "--source", "udp://127.0.0.1:0",
+               "--publish", publish, "--out", str(out), "--idle-timeout", "60"]  # fmt: skip
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT, env=dict(os.environ))
+    try:
+        listening = _read_until(process.stdout, "listening on ", time.monotonic() + 60)
+        url = listening.split()[2]
+        data, _ = simulate(finger, seconds=0.5, rate=480, seed=4)
+        stream = stream_markers(url, data, loss=0.02, garbage=0.02, seed=2)
+        first = decode_estimate(receiver.recv(65536))  # the tracker answers while running
+        assert first.seq == 0 and first.markers_used > 0
+        time.sleep(0.3)
+        process.send_signal(signal.SIGTERM)
+        stdout, stderr = process.communicate(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+        receiver.close()
+    assert process.returncode == 0, stderr
+    summary = next(line for line in stdout.splitlines() if line.startswith("udp: "))
+    received = int(summary.split("received ")[1].split(",")[0])
+    malformed = int(summary.split("malformed ")[1].split(";")[0])
+    assert received == stream.sent and malformed == stream.garbage
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("time,mcp_abd,mcp_abd_std")
+    assert len(lines) == 1 + received
+    assert all(len(line.split(",")) == len(lines[0].split(",")) for line in lines)
+    assert not list(tmp_path.glob(".*.tmp*"))
+
+
+@pytest.mark.timeout(60)
+def test_simulate_stream_command_sends_paced_frames(finger: MarkerModel, capsys) -> None:
+    source = UdpSource("udp://127.0.0.1:0", finger.marker_names, timeout=1.0, seconds=30)
+    received = []
+    listener = threading.Thread(target=lambda: received.extend(t for t, _ in source))
+    with source:
+        listener.start()
+        code = main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.5", "--stream", source.url,
+                     "--loss", "0.1", "--garbage", "0.1", "--format", "json"])  # fmt: skip
+        listener.join(timeout=20)
+    assert code == 0
+    printed = capsys.readouterr().out
+    assert f"to {source.url} (json)" in printed
+    assert source.counts.received == len(received) > 0
+    assert source.counts.malformed > 0 and source.counts.lost > 0
+    assert np.all(np.diff(received) > 0)
