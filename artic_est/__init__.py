@@ -1,5 +1,13 @@
 """artic-est: motion-capture markers to joint angles of any URDF body, on Pinocchio."""
 
+import os as _os
+import sys as _sys
+
+if "numpy" not in _sys.modules:
+    # Every matrix here is small (at most a few hundred rows): BLAS threads only add overhead
+    # (3x in calibration, 11x in the smoother on the hand). Set the variable yourself to override.
+    _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
 from .calibration import CalibrationResult, calibrate
 from .config import ModelConfig, load_config
 from .ekf import Estimate, JerkEKF
