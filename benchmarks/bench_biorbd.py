@@ -11,7 +11,9 @@ from the config: its ratio marker_std²/jerk_psd = 0.003²/2e4 = 4.5e-10), and `
 (initial P). biorbd is tuned on each recording against the truth: the noiseFactor grid, then the
 errorFactor grid, keeping the lowest RMSE over all joints ("tuned"); and, like a user would,
 on other recordings (`--train-seeds`, same settings) then run on this one ("held-out").
-Ours runs as configured (or with `--jerk-psd`). Occluded
+Ours runs as configured (or with `--jerk-psd`), and with its jerk scale tuned without the truth
+by `tune_jerk_psd` (maximum likelihood of its own innovations, as `artic-est track` does) on the
+first `--tune-seconds` of the recording. Occluded
 markers: biorbd treats NaN and 0 alike as missing (checked in its source and here).
 RMSE per joint over frames with t >= 0.5 s (both filters converge in the first half second).
 Speed: µs per frame, each call timed; for biorbd the reconstructFrame call alone and with
@@ -36,6 +38,7 @@ from timing import Stats, command_line, compare, save, table
 
 from artic_est.ekf import JerkEKF
 from artic_est.sources.sim import simulate
+from artic_est.tracking import tune_jerk_psd
 
 WINDOW_START_S = 0.5
 NOISE_FACTORS = np.logspace(-10, -6, 17)
@@ -220,47 +223,64 @@ def held_out_noise_factor(model, bmodel, settings: dict, seeds: list[int]) -> fl
     return float(NOISE_FACTORS[int(np.argmin(scores))])
 
 
-def run_case(model, bmodel, settings: dict, held_out_nf: float | None = None, **grid) -> dict:
-    data, truth = simulate(model, **settings)
-    window = truth.time >= WINDOW_START_S
-    q, q_std, ours_us = run_ours(model, data.times, data.markers)
+def ours_figures(model, data, truth, window) -> dict:
+    """RMSE [rad] and 2σ coverage per joint of the JerkEKF, and its µs per step."""
+    q, q_std, us = run_ours(model, data.times, data.markers)
     err = joint_errors(model, q, truth.q)[window]
     std = np.column_stack([q_std[:, model.joint_tangent_index(j)] for j in model.joint_names])[window]
-    best, grid = tune_biorbd(model, bmodel, data, truth, window, **grid)
-    held_out = None
+    return dict(rmse_rad=rmse(err), coverage=(np.abs(err) <= 2 * std).mean(axis=0), us=us[1:])  # step 0 is the IK start
+
+
+def run_case(model, bmodel, settings: dict, held_out_nf: float | None = None, tune_s: float = 0.0, **grid) -> dict:
+    """One recording: ours as configured, ours with the jerk scale tuned by maximum likelihood, biorbd tuned."""
+    data, truth = simulate(model, **settings)
+    window = truth.time >= WINDOW_START_S
+    case = dict(settings=settings, ours=ours_figures(model, data, truth, window), tuned=None, held_out=None)
+    if tune_s > 0:
+        tuned, scale = tune_jerk_psd(model, data.head(tune_s))
+        case["tuned"] = dict(ours_figures(tuned, data, truth, window), scale=scale, tune_s=tune_s)
+    best, trials = tune_biorbd(model, bmodel, data, truth, window, **grid)
+    case["biorbd"] = best
+    case["biorbd_per_joint_best"] = np.min([g["rmse_rad"] for g in trials], axis=0)
     if held_out_nf is not None:
         q_held, _, _ = run_biorbd(bmodel, data.markers, data.rate, held_out_nf, ERROR_FACTORS[1])
-        held_out = dict(noise_factor=held_out_nf, error_factor=ERROR_FACTORS[1], rmse_rad=rmse(joint_errors(model, q_held, truth.q, True)[window]))
-    return dict(
-        held_out=held_out,
-        settings=settings,
-        ours_rmse=rmse(err),
-        ours_coverage=(np.abs(err) <= 2 * std).mean(axis=0),
-        ours_us=ours_us[1:],  # the first step is the IK start
-        biorbd=best,
-        biorbd_per_joint_best=np.min([g["rmse_rad"] for g in grid], axis=0),
-    )
+        held = rmse(joint_errors(model, q_held, truth.q, True)[window])
+        case["held_out"] = dict(noise_factor=held_out_nf, error_factor=ERROR_FACTORS[1], rmse_rad=held)
+    return case
 
 
 def print_case(model, case: dict) -> None:
-    s, b = case["settings"], case["biorbd"]
-    print(f"#### occlusion {s['occlusion']:.0%}, seed {s['seed']} (biorbd best noiseFactor {b['noise_factor']:.3g}, errorFactor {b['error_factor']:.0e})\n")
+    s, b, tuned, held = case["settings"], case["biorbd"], case["tuned"], case["held_out"]
+    print(
+        f"#### occlusion {s['occlusion']:.0%}, seed {s['seed']}: biorbd best noiseFactor {b['noise_factor']:.3g}"
+        f" (= marker_std²/psd for psd {model.marker_std[0] ** 2 / b['noise_factor']:.0f}), errorFactor {b['error_factor']:.0e}"
+        + (f"; ours ML-tuned on the first {tuned['tune_s']:g} s: jerk_psd × {tuned['scale']:.3g}" if tuned else "")
+        + (f"; biorbd held-out noiseFactor {held['noise_factor']:.3g}" if held else "")
+        + "\n"
+    )
+    headers = ["joint", "biorbd tuned °", "ours config °", "config / biorbd"]
+    if tuned:
+        headers += ["ours ML-tuned °", "ML-tuned / biorbd"]
+    headers += ["biorbd best per joint °"]
+    if held:
+        headers += ["biorbd held-out °", "ours ML-tuned / held-out" if tuned else "ours / held-out"]
+    headers += ["ours 2σ coverage"]
     rows = []
-    held = case["held_out"]
     for i, joint in enumerate(model.joint_names):
-        ours, theirs = case["ours_rmse"][i], b["rmse_rad"][i]
-        row = [joint, np.degrees(ours), np.degrees(theirs), ours / theirs, np.degrees(case["biorbd_per_joint_best"][i])]
-        if held is not None:
-            row += [np.degrees(held["rmse_rad"][i]), ours / held["rmse_rad"][i]]
-        rows.append(row + [case["ours_coverage"][i]])
-    headers = ["joint", "ours RMSE °", "biorbd tuned RMSE °", "ours / biorbd", "biorbd best per joint °"]
-    if held is not None:
-        headers += [f"biorbd held-out ° (nf {held['noise_factor']:.3g})", "ours / held-out"]
-    print(table(headers + ["ours 2σ coverage"], rows) + "\n")
+        theirs, ours = b["rmse_rad"][i], case["ours"]["rmse_rad"][i]
+        row = [joint, np.degrees(theirs), np.degrees(ours), ours / theirs]
+        if tuned:
+            row += [np.degrees(tuned["rmse_rad"][i]), tuned["rmse_rad"][i] / theirs]
+        row += [np.degrees(case["biorbd_per_joint_best"][i])]
+        if held:
+            row += [np.degrees(held["rmse_rad"][i]), (tuned or case["ours"])["rmse_rad"][i] / held["rmse_rad"][i]]
+        row += [(tuned or case["ours"])["coverage"][i]]
+        rows.append(row)
+    print(table(headers, rows) + "\n")
 
 
 def speed_row(name: str, model, case: dict) -> list:
-    ours = Stats.of(case["ours_us"] * 1e-6, 5)
+    ours = Stats.of(case["ours"]["us"] * 1e-6, 5)
     call = Stats.of(case["biorbd"]["call_us"][1:] * 1e-6, 5)
     total = Stats.of(case["biorbd"]["total_us"][1:] * 1e-6, 5)
     return [name, f"{model.nv}/{model.n_markers}", ours.median_us, ours.p99_us, call.median_us, call.p99_us, total.median_us, call.median_us / ours.median_us]
@@ -273,7 +293,8 @@ def fixture(model, cases: list[dict], version: str, train_seeds: list[int]) -> d
             " all joints) on plugins/index_finger written as a bioMod (markers equal to 1e-9). Re-simulate with"
             " artic_est.sources.sim.simulate(model, **settings) and compare RMSE per joint over frames with"
             " time >= window_start_s. biorbd_held_out: its noiseFactor tuned on other seeds (train_seeds), then run on"
-            " this recording. ours_when_written: the JerkEKF's figures when the file was written (information)."
+            " this recording. ours_when_written: the JerkEKF's figures when the file was written (information):"
+            " 'ours' as configured, 'tuned' after tune_jerk_psd on the first tune_s seconds."
         ),
         "command": command_line(),
         "biorbd_version": version,
@@ -299,8 +320,13 @@ def fixture(model, cases: list[dict], version: str, train_seeds: list[int]) -> d
                     else {}
                 ),  # fmt: skip
                 "ours_when_written": {
-                    "rmse_rad": [round(float(v), 7) for v in c["ours_rmse"]],
-                    "coverage_2sigma": [round(float(v), 4) for v in c["ours_coverage"]],
+                    key: {
+                        "rmse_rad": [round(float(v), 7) for v in c[key]["rmse_rad"]],
+                        "coverage_2sigma": [round(float(v), 4) for v in c[key]["coverage"]],
+                        **({"jerk_scale": c[key]["scale"], "tune_s": c[key]["tune_s"]} if key == "tuned" else {}),
+                    }
+                    for key in ("ours", "tuned")
+                    if c[key] is not None
                 },
             }
             for c in cases
@@ -314,6 +340,7 @@ def main() -> None:
     parser.add_argument("--occlusion", type=float, nargs="+", default=[0.1, 0.5], help="occlusion ratios")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="simulation seeds")
     parser.add_argument("--train-seeds", type=int, nargs="*", default=[10, 11, 12], help="seeds to tune biorbd on held-out recordings (none: skip)")
+    parser.add_argument("--tune-seconds", type=float, default=3.0, help="also ours with tune_jerk_psd on the first S s (0: skip)")
     parser.add_argument("--jerk-psd", help="override our jerk_psd: a number, or 'joint=value,...' (default: the plugin's)")
     parser.add_argument("--hands", action="store_true", help="also the 26-DOF hands (speed; one 3 s recording each, coarse grid)")
     parser.add_argument("--fixture", metavar="PATH", help="write biorbd's tuned figures as the unit-test fixture JSON")
@@ -337,7 +364,7 @@ def main() -> None:
         held_out_nf = held_out_noise_factor(model, bmodel, base, args.train_seeds) if args.train_seeds else None
         for seed in args.seeds:
             settings = {**base, "seed": seed}
-            case = run_case(model, bmodel, settings, held_out_nf)
+            case = run_case(model, bmodel, settings, held_out_nf, args.tune_seconds)
             cases.append(case)
             print_case(model, case)
     speed = [speed_row(f"index_finger occl {c['settings']['occlusion']:.0%} seed {c['settings']['seed']}", model, c) for c in cases]
@@ -347,7 +374,7 @@ def main() -> None:
             print(f"{name}: biorbd markers = model.positions(q) to {worst:.1e} m\n")
             settings = dict(seconds=min(args.seconds, HAND_SECONDS), rate=480.0, noise=0.003, occlusion=0.1, seed=args.seeds[0])
             case = run_case(hand, bhand, settings, noise_factors=NOISE_FACTORS[::4], error_factors=())
-            print(f"#### {name}: mean joint RMSE ° ours {np.degrees(case['ours_rmse']).mean():.3f}, biorbd tuned "
+            print(f"#### {name}: mean joint RMSE ° ours {np.degrees(case['ours']['rmse_rad']).mean():.3f}, biorbd tuned "
                   f"{np.degrees(case['biorbd']['rmse_rad']).mean():.3f} (noiseFactor {case['biorbd']['noise_factor']:.3g})\n")  # fmt: skip
             speed.append(speed_row(name, hand, case))
     print("### µs per frame (one prediction + one update; each call timed)\n")
@@ -361,9 +388,12 @@ def main() -> None:
     if args.save:
         results = {}
         for row, c in zip(speed, cases):
-            results[f"{row[0]}/ours"] = Stats.of(c["ours_us"] * 1e-6, 5)
+            results[f"{row[0]}/ours"] = Stats.of(c["ours"]["us"] * 1e-6, 5)
             results[f"{row[0]}/biorbd"] = Stats.of(c["biorbd"]["call_us"][1:] * 1e-6, 5)
-        accuracy = [{"settings": c["settings"], "ours_rmse_rad": c["ours_rmse"].tolist(), "biorbd_rmse_rad": c["biorbd"]["rmse_rad"].tolist()} for c in cases]
+        accuracy = [
+            {"settings": c["settings"], "ours_rmse_rad": c["ours"]["rmse_rad"].tolist(), "biorbd_rmse_rad": c["biorbd"]["rmse_rad"].tolist()}
+            for c in cases
+        ]
         save(args.save, results, {"accuracy": accuracy})
 
 
