@@ -23,7 +23,7 @@ from scipy.stats import chi2
 
 from .errors import TrackingError
 from .ik import solve_ik
-from .kernels import enforce_limits, gated_update, jerk_transition, persistent_gating, predict_state
+from .kernels import advance_euclidean, enforce_limits, gated_update, jerk_transition, persistent_gating, predict_state
 from .model import MarkerModel
 
 Array = npt.NDArray[np.float64]
@@ -161,6 +161,7 @@ class JerkEKF:
         self._q_std = np.full(self.nv, np.inf)
         self._frame_shape = (model.n_markers, 3)
         self._limits = joint_limits(model)
+        self._euclidean = model.nq == model.nv
         self._max_variance = max_variances(model)
         self._gated_since = np.full(model.n_markers, np.inf)
         self._last_update: float | None = None
@@ -204,8 +205,7 @@ class JerkEKF:
         if n_used:
             dof = 3 * n_used + len(self._coupling)
             self.log_likelihood -= 0.5 * (nis + logdet + dof * LOG_2PI)
-            self.q = self.model.integrate(self.q, self._dq)
-            enforce_limits(self.q, self.va, *self._limits)
+            self.q = self._advance(self.q, self._dq)
             self._last_update = t
         self._bad_frames = self._bad_frames + 1 if n_gated > n_used and n_gated + n_used >= 2 else 0
         if n_gated and persistent_gating(self._gated_since, used, gated, t) > self.marker_lost_s:
@@ -234,10 +234,17 @@ class JerkEKF:
         if dt > 0:
             self._q_std = np.empty(self.nv)  # a fresh array: earlier estimates keep theirs
             dq = predict_state(self.va, self.cov, dt, self.psd, self._max_variance, self._q_std)
-            self.q = self.model.integrate(self.q, dq)
-            enforce_limits(self.q, self.va, *self._limits)
+            self.q = self._advance(self.q, dq)
             self.time = t
         return dt
+
+    def _advance(self, q: Array, dq: Array) -> Array:
+        """q ⊕ dq (a new array) inside the joint limits, at a limit no motion outwards."""
+        if self._euclidean:  # nq == nv: q + dq, limits included, in one compiled call
+            return advance_euclidean(q, dq, self.va, *self._limits)
+        q = self.model.integrate(q, dq)
+        enforce_limits(q, self.va, *self._limits)
+        return q
 
     def _lost(self, t: float) -> bool:
         gap = self._last_update is None or t - self._last_update > self.reacquire_after_s

@@ -164,6 +164,16 @@ def enforce_limits(
 
 
 @_jit
+def advance_euclidean(
+    q: np.ndarray, dq: np.ndarray, va: np.ndarray, q_index: np.ndarray, v_index: np.ndarray, lower: np.ndarray, upper: np.ndarray
+) -> np.ndarray:
+    """q + dq as a new array, inside the limits (`enforce_limits`): pin.integrate for a model with nq == nv."""
+    out = q + dq
+    enforce_limits(out, va, q_index, v_index, lower, upper)
+    return out
+
+
+@_jit
 def persistent_gating(gated_since: np.ndarray, used: np.ndarray, gated: np.ndarray, t: float) -> float:
     """Track since when [s] each marker has been gated without a break; returns the longest such run [s].
 
@@ -500,3 +510,36 @@ def gated_update(
     for k in range(2 * nv):
         va[k] += dx[nv + k]
     return nis, n_used, n_gated, logdet
+
+
+@_jit
+def rts_step(
+    cov_filt: np.ndarray, cov_pred_next: np.ndarray, cov_smooth_next: np.ndarray, delta: np.ndarray, dt: float, psd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """One backward Rauch–Tung–Striebel step of the jerk model, block layout [q | qd | qdd].
+
+    C = P_f F' P_p⁻¹ (Cholesky of P_p), correction = C delta, and
+    P_s = (I - C F) P_f (I - C F)' + C (Q + P_s,next) C' (a sum of PSD terms).
+
+    Args:
+        cov_filt: P_f at step k (n, n). cov_pred_next, cov_smooth_next: P_p and P_s at k + 1 (n, n).
+        delta: x_s,next ⊖ x_p,next (n,). dt: step k -> k + 1 [s]. psd: (nv,).
+
+    Returns:
+        (correction (n,) to apply to x_f at k, P_s at k (n, n)).
+    """
+    n = cov_filt.shape[0]
+    nv = psd.shape[0]
+    f3, qn = jerk_transition(dt)
+    f = np.zeros((n, n))  # F = kron(f3, I)
+    q = np.zeros((n, n))  # Q = kron(qn, diag(psd))
+    for b in range(3):
+        for c in range(3):
+            for k in range(nv):
+                f[b * nv + k, c * nv + k] = f3[b, c]
+                q[b * nv + k, c * nv + k] = qn[b, c] * psd[k]
+    fp = f @ cov_filt  # F P_f (n, n)
+    gain = np.linalg.solve(cov_pred_next, fp).T  # C = (P_p⁻¹ F P_f)' = P_f F' P_p⁻¹
+    reduce = np.eye(n) - gain @ f
+    smoothed = reduce @ cov_filt @ reduce.T + gain @ (q + cov_smooth_next) @ gain.T
+    return gain @ delta, 0.5 * (smoothed + smoothed.T)

@@ -14,10 +14,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.linalg import cho_factor, cho_solve
 
 from .ekf import History
-from .kernels import jerk_transition
+from .kernels import rts_step
 from .model import MarkerModel
 
 Array = npt.NDArray[np.float64]
@@ -47,18 +46,6 @@ class Smoothed:
         return np.sqrt(np.einsum("kii->ki", self.cov[:, :nv, :nv]))
 
 
-def transition_matrix(dt: float, nv: int) -> Array:
-    """The jerk model's F (3 nv, 3 nv) over dt [s] in the block layout [q | qd | qdd]."""
-    f, _ = jerk_transition(dt)
-    return np.kron(f, np.eye(nv))
-
-
-def process_noise(dt: float, psd: Array) -> Array:
-    """The jerk model's Q (3 nv, 3 nv) over dt [s] for spectral densities psd (nv,)."""
-    _, q = jerk_transition(dt)
-    return np.kron(q, np.diag(psd))
-
-
 def rts_smooth(model: MarkerModel, history: History) -> Smoothed:
     """Smooth a recorded filter run backwards in time."""
     if not history.time:
@@ -68,18 +55,14 @@ def rts_smooth(model: MarkerModel, history: History) -> Smoothed:
     q = np.array(history.q_filt)
     va = np.array(history.va_filt)
     cov = np.array(history.cov_filt)
-    identity = np.eye(3 * nv)
+    psd = np.ascontiguousarray(model.jerk_psd, dtype=float)
+    delta = np.empty(3 * nv)
     for k in range(n - 2, -1, -1):
         if history.restart[k + 1]:
             continue
-        dt = history.dt[k + 1]
-        f = transition_matrix(dt, nv)
-        gain = cho_solve(cho_factor(history.cov_pred[k + 1]), f @ cov[k]).T  # C = P_f F' P_p⁻¹, (3nv, 3nv)
-        delta = np.concatenate([model.difference(history.q_pred[k + 1], q[k + 1]), va[k + 1] - history.va_pred[k + 1]])
-        correction = gain @ delta
+        delta[:nv] = model.difference(history.q_pred[k + 1], q[k + 1])
+        delta[nv:] = va[k + 1] - history.va_pred[k + 1]
+        correction, cov[k] = rts_step(cov[k], history.cov_pred[k + 1], cov[k + 1], delta, history.dt[k + 1], psd)
         q[k] = model.integrate(q[k], correction[:nv])
-        va[k] = va[k] + correction[nv:]
-        reduce = identity - gain @ f
-        smoothed = reduce @ cov[k] @ reduce.T + gain @ (process_noise(dt, model.jerk_psd) + cov[k + 1]) @ gain.T
-        cov[k] = 0.5 * (smoothed + smoothed.T)
+        va[k] += correction[nv:]
     return Smoothed(np.array(history.time), q, va[:, :nv], va[:, nv:], cov)

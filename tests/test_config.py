@@ -38,7 +38,7 @@ def _error(tmp_path: Path, data: dict | str) -> str:
 def test_reference_plugin_loads():
     config = load_config(INDEX_FINGER)
     assert config.joints == ("mcp_abd", "mcp_flex", "pip_flex", "dip_flex")
-    assert config.jerk_psd["pip_flex"] == 2.0e4  # written 2.0e4, read as a number
+    assert config.jerk_psd["pip_flex"] == 3.0e3  # written 3.0e3, read as a number
 
 
 def test_exponent_without_dot_is_a_number(tmp_path):

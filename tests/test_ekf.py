@@ -12,7 +12,6 @@ from artic_est.ekf import JerkEKF
 from artic_est.errors import TrackingError
 from artic_est.kernels import gated_update, jerk_transition, predict_covariance
 from artic_est.model import MarkerModel
-from artic_est.smoother import transition_matrix
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
 from artic_est.tracking import filter_recording, track_recording, tracking_errors
@@ -40,6 +39,12 @@ def _scores(model, track, truth, start_s=SETTLE_S, end_s=np.inf):
 
 
 # kernels against textbook algebra --------------------------------------------------------------
+
+
+def transition_matrix(dt: float, nv: int) -> np.ndarray:
+    """The jerk model's dense F (3 nv, 3 nv) in the block layout [q | qd | qdd]."""
+    f, _ = jerk_transition(dt)
+    return np.kron(f, np.eye(nv))
 
 
 def _random_spd(rng, n):
@@ -309,3 +314,21 @@ def test_maximum_likelihood_tuning_follows_the_speed_of_the_motion(finger):
     tuned_rmse, coverage = _scores(tuned_slow, filter_recording(tuned_slow, slow)[0], slow_truth)
     assert np.mean(tuned_rmse) < np.mean(default_rmse)
     assert np.all((coverage >= 0.85) & (coverage <= 0.99)), coverage
+
+
+def test_rts_step_kernel_equals_the_textbook_smoother_step():
+    from artic_est.kernels import rts_step
+
+    rng = np.random.default_rng(9)
+    nv, dt = 3, 0.002
+    psd = rng.uniform(10.0, 1e3, nv)
+    cov_f = _random_spd(rng, 3 * nv) * 1e-3
+    f = transition_matrix(dt, nv)
+    _, qn = jerk_transition(dt)
+    cov_p = f @ cov_f @ f.T + np.kron(qn, np.diag(psd))
+    cov_s_next = cov_p * 0.5
+    delta = rng.normal(size=3 * nv) * 1e-2
+    gain = cov_f @ f.T @ np.linalg.inv(cov_p)
+    correction, cov_s = rts_step(cov_f, cov_p, cov_s_next, delta, dt, psd)
+    assert_close(correction, gain @ delta, atol=1e-12)
+    assert_close(cov_s, cov_f + gain @ (cov_s_next - cov_p) @ gain.T, atol=1e-12)

@@ -20,5 +20,5 @@ markers:                     # name -> parent link, offset in that link's frame 
   m7: {link: distal,       offset: [0.015,  0.000, 0.006], std: 0.01}   # distal phalanx ~20 mm
 noise:
   marker_std: 0.003          # m
-  jerk_psd: 2.0e4            # rad^2/s^5 per joint
+  jerk_psd: 3.0e3            # rad^2/s^5 per joint; `track` rescales it to each recording (maximum likelihood)
 rates: {predict_hz: 1000}
