@@ -1,10 +1,11 @@
 """The paper's simulation (Fig. 4): 480 Hz markers, 1 kHz prediction, 3 mm noise, 10 % and 50 % occlusion.
 
 Per joint: RMSE [deg] and 2-sigma coverage of the filter (rows at 1 kHz) and of the RTS smoother,
-over several seeds, after 0.5 s of convergence. `--plot fig.png` draws the error norm and the
+over several seeds, after 0.5 s of convergence; the jerk model scaled to each recording by maximum
+likelihood as `artic-est track` does (`--no-tune`: the plugin's jerk_psd as configured). `--plot fig.png` draws the error norm and the
 covariance norm over time (Fig. 4's lower panels) for the first seed.
 
-Run: python benchmarks/bench_tracking.py [--seeds 5] [--seconds 10] [--plugin index_finger] [--save out.json]
+Run: python benchmarks/bench_tracking.py [--seeds 5] [--seconds 10] [--plugin index_finger] [--no-tune] [--save out.json]
 """
 
 from __future__ import annotations
@@ -16,7 +17,7 @@ import numpy as np
 
 from artic_est.model import MarkerModel
 from artic_est.sources.sim import simulate
-from artic_est.tracking import track_recording, tracking_errors
+from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd
 
 SETTLE_S = 0.5
 
@@ -36,6 +37,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--occlusions", type=float, nargs="+", default=[0.1, 0.5])
+    parser.add_argument("--no-tune", action="store_true", help="keep the plugin's jerk_psd")
     parser.add_argument("--plot", metavar="FILE", help="error and covariance norm over time (first seed)")
     parser.add_argument("--save", metavar="FILE", help="write the figures as JSON")
     args = parser.parse_args()
@@ -46,10 +48,11 @@ def main() -> None:
         rows = {"filter": [], "smoother": []}
         for seed in range(args.seeds):
             data, truth = simulate(model, seconds=args.seconds, rate=480.0, noise=0.003, occlusion=occlusion, seed=seed)
-            filtered, _ = track_recording(model, data, output_hz=model.predict_hz)
-            _, smoothed = track_recording(model, data, smooth=True)
+            tuned = model if args.no_tune else tune_jerk_psd(model, data)[0]
+            filtered, _ = track_recording(tuned, data, output_hz=model.predict_hz)
+            _, smoothed = track_recording(tuned, data, smooth=True)
             for name, track in (("filter", filtered), ("smoother", smoothed)):
-                rmse, coverage, errors = scores(model, track, truth)
+                rmse, coverage, errors = scores(tuned, track, truth)
                 rows[name].append((rmse, coverage))
                 if seed == 0 and name == "filter":
                     curves[occlusion] = (track.time, np.linalg.norm(errors, axis=1), np.linalg.norm(track.q_std, axis=1))
@@ -61,7 +64,8 @@ def main() -> None:
             for name, values in rows.items()
         }
     names = model.tangent_names
-    print(f"{args.plugin}: {args.seeds} seeds x {args.seconds:g} s, 480 Hz markers, 3 mm noise, rows at {model.predict_hz:g} Hz\n")
+    tuning = "jerk_psd as configured" if args.no_tune else "jerk_psd tuned per recording (maximum likelihood)"
+    print(f"{args.plugin}: {args.seeds} seeds x {args.seconds:g} s, 480 Hz markers, 3 mm noise, rows at {model.predict_hz:g} Hz, {tuning}\n")
     print("| occlusion | estimator | " + " | ".join(f"{n} RMSE deg (2σ cov.)" for n in names) + " |")
     print("|---|---|" + "---|" * len(names))
     for occlusion, by_name in results.items():
