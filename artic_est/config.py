@@ -11,14 +11,14 @@ from __future__ import annotations
 import difflib
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
 import yaml
 
 from .errors import ConfigError
-from .urdf import MOVABLE_TYPES, UrdfInfo, read_urdf
+from .urdf import UrdfInfo, read_urdf
 
 DEFAULT_MARKER_STD_M = 0.003
 DEFAULT_OFFSET_STD_M = 0.01
@@ -102,7 +102,6 @@ class ModelConfig:
     couplings: tuple[CouplingConfig, ...] = ()
     calibration: Mapping[str, Any] | None = None
     source: Path | None = None
-    extra: Mapping[str, Any] = field(default_factory=dict)
 
 
 TOP_KEYS = ("name", "urdf", "base", "joints", "segments", "markers", "noise", "rates", "couplings", "calibration")
