@@ -9,7 +9,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 import numpy.typing as npt
 
-from .ekf import Estimate, JerkEKF
+from .ekf import Estimate, JerkEKF, max_variances
 from .errors import TrackingError
 from .kernels import predict_state
 from .model import MarkerModel
@@ -157,11 +157,13 @@ def smoothed_track(model: MarkerModel, smoothed: Smoothed, filtered: Track, outp
         grid = output_times(time, output_hz)
         index = np.clip(np.searchsorted(time, grid, side="right") - 1, 0, len(time) - 1)
         rows_q, rows_va, rows_std = [], [], []
+        cap = max_variances(model)
         for t, k in zip(grid, index):
-            state, p = va[k].copy(), cov[k].copy()
-            std = np.sqrt(np.diag(p)[:nv])
-            dq = predict_state(state, p, max(t - time[k], 0.0), model.jerk_psd, std)
-            rows_q.append(model.integrate(q[k], dq)), rows_va.append(state), rows_std.append(std)
+            state, p, std = va[k].copy(), cov[k].copy(), np.empty(nv)
+            dq = predict_state(state, p, max(t - time[k], 0.0), model.jerk_psd, cap, std)
+            rows_q.append(model.integrate(q[k], dq))
+            rows_va.append(state)
+            rows_std.append(std)
         time, q, va, q_std = grid, np.array(rows_q), np.array(rows_va), np.array(rows_std)
         used = np.zeros((len(grid), model.n_markers), bool)
         gated = used.copy()

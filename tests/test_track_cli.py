@@ -1,0 +1,97 @@
+"""`artic-est track` as a user runs it: the embedded demo, recordings, output files, bad input."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+
+from artic_est.cli import main
+from artic_est.model import MarkerModel
+from artic_est.sources import simulate, write_markers
+from artic_est.sources.base import MarkerData
+from artic_est.sources.sim import truth_path, write_truth
+from conftest import CHAIN_FLOATING, INDEX_FINGER, INDEX_FINGER_URDF
+
+
+def _rows(path):
+    with open(path) as handle:
+        lines = [line for line in handle if not line.startswith("#")]
+    return list(csv.DictReader(lines))
+
+
+def test_embedded_demo_prints_the_summary_and_writes_angles(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["track", "--urdf", str(INDEX_FINGER_URDF)]) == 0
+    out = capsys.readouterr().out
+    assert "simulated 4800 frames" in out and "µs per marker frame" in out
+    for joint in ("mcp_abd", "mcp_flex", "pip_flex", "dip_flex"):
+        line = next(line for line in out.splitlines() if line.startswith(joint))
+        rmse, coverage = float(line.split()[1]), float(line.split()[-1])
+        assert rmse < 10.0 and 0.85 <= coverage <= 0.99, line
+    rows = _rows(tmp_path / "angles.csv")
+    assert len(rows) == 4800
+    assert list(rows[0]) == ["time", "mcp_abd", "mcp_abd_std", "mcp_flex", "mcp_flex_std", "pip_flex", "pip_flex_std",
+                             "dip_flex", "dip_flex_std", "nis", "markers_used"]
+
+
+def test_recording_with_truth_smoothed_in_degrees_at_the_prediction_rate(tmp_path, capsys):
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    data, truth = simulate(model, seconds=2.0, rate=480.0, occlusion=0.1, seed=3)
+    markers = tmp_path / "trial.c3d"
+    write_markers(markers, data)
+    write_truth(truth_path(markers), truth)
+    out = tmp_path / "angles.csv"
+    assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(out),
+                 "--smooth", "--degrees", "--output-hz", "1000"]) == 0
+    assert "2σ coverage" in capsys.readouterr().out  # scored against the truth beside the file
+    assert out.read_text().startswith("# units: deg\n")
+    rows = _rows(out)
+    times = np.array([float(r["time"]) for r in rows])
+    assert np.allclose(np.diff(times), 1e-3, atol=1e-9)
+    flexion = np.array([float(r["mcp_flex"]) for r in rows])
+    true = np.degrees(np.interp(times, truth.time, truth.q[:, model.joint_tangent_index("mcp_flex")]))
+    assert np.sqrt(np.mean((flexion - true)[500:] ** 2)) < 2.0
+
+
+def test_floating_base_columns_and_npz(tmp_path):
+    model = MarkerModel.from_yaml(CHAIN_FLOATING)
+    data, _ = simulate(model, seconds=1.0, rate=200.0, seed=1)
+    markers = tmp_path / "trial.npz"
+    write_markers(markers, data)
+    out = tmp_path / "angles.npz"
+    assert main(["track", "--config", str(CHAIN_FLOATING), "--markers", str(markers), "--out", str(out), "--no-tune"]) == 0
+    result = np.load(out)
+    assert result["q"].shape == (200, model.nq) and result["q_std"].shape == (200, model.nv)
+    assert np.allclose(np.linalg.norm(np.c_[result["base_qx"], result["base_qy"], result["base_qz"], result["base_qw"]], axis=1), 1.0)
+    assert {"base_x_std", "base_rz_std", "nis", "markers_used"} <= set(result.files)
+
+
+@pytest.mark.parametrize(
+    "content, fragment",
+    [
+        ("", "empty"),
+        ("time,m1_x,m1_y,m1_z\n0.0,0.01,0.02,0.03\n0.01,0.01,0.02,0.03\n0.005,0.01,0.02,0.03\n0.02,0.01,0.02,0.03\n", "backwards"),
+        ("time,m1_x,m1_y,m1_z\n0.0,0.01,0.02,inf\n0.01,0.01,0.02,0.03\n", "inf"),
+        ("time,m1_x,m1_y,m1_z\n0.0,0.01,abc,0.03\n0.01,0.01,0.02,0.03\n", "line 2"),
+    ],
+    ids=["empty", "time-backwards", "inf", "non-numeric"],
+)
+def test_bad_recordings_give_one_line_and_no_output(tmp_path, capsys, content, fragment):
+    markers = tmp_path / "bad.csv"
+    markers.write_text(content)
+    out = tmp_path / "angles.csv"
+    assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len([line for line in err if line.startswith("error:")]) == 1 and fragment in err[-1], err
+    assert not out.exists()
+
+
+def test_markers_in_mm_read_as_metres_are_refused(tmp_path, capsys):
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    data, _ = simulate(model, seconds=0.5, rate=100.0, seed=2)
+    markers = tmp_path / "mm.npz"
+    write_markers(markers, MarkerData(data.times, data.markers * 1000.0, data.labels, data.rate))
+    assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(tmp_path / "a.csv")]) == 2
+    assert "mm" in capsys.readouterr().err
