@@ -4,12 +4,16 @@ Unknowns: the free parameters p (prior std > 0; std 0 holds a parameter) and one
 a tangent increment v_i (nv,) around a seed (q_i = seed_i ⊕ v_i, `pin.integrate`). The cost is
 the MAP one,
 
-    1/2 Σ_i Σ_seen m  ρ(|h_m(p, q_i) - y_im|² / σ_m²)  +  1/2 Σ_k ((p_k - p0_k) / std_k)²,
+    1/2 Σ_i Σ_seen m  ρ(|h_m(p, q_i) - y_im|² / σ_m²)  +  1/2 Σ_i Σ_c ((q_i[j_c] - a_c q_i[f_c]) / s_c)²
+        +  1/2 Σ_k ((p_k - p0_k) / std_k)²,
 
 with ρ(s) = s (least squares) or a robust ρ on each marker's 3-vector residual (Huber, soft-L1,
-or the redescending Cauchy ρ(s) = log(1 + s)); bounds are the
-segments' `min`/`max`; poses stay inside the joint limits (a bounded joint is evaluated clipped to
-its limits). Frames with missing markers count for the markers they see.
+or the redescending Cauchy ρ(s) = log(1 + s)); the middle term is the config's soft couplings
+(`couplings: [{joint, follows, ratio, std}]`, the same rows the filter applies), a prior on every
+frame's pose; bounds are the segments' `min`/`max`; poses stay inside the joint limits (a bounded
+joint is evaluated clipped to its limits). Frames with missing markers count for the markers they
+see. The per-frame pose fits (IK seeds, refinements, refits: `poses.py`) minimise the same pose
+terms.
 
 Solver: `scipy.optimize.least_squares` ('trf', its sparse LSMR trust-region solver) with the
 analytic Jacobian as a sparse CSR matrix: a frame's rows touch only its own pose and p, so an
@@ -30,15 +34,21 @@ w_k = ρ'(s_k) (s_k = |r_k|² / c², r_k its 3-vector residual [m], c = `robust_
 recomputed after every pass until the weights settle. At that fixed point the gradient is the
 robust cost's; the priors are never reweighted.
 
-Posterior covariance: (J'J)^-1 at the optimum (priors and robust weights included) restricted to
-p, by the Schur complement over the poses (free poses: an active joint limit adds nothing).
+Posterior covariance: (J'J)^-1 at the optimum (priors, couplings and robust weights included)
+restricted to p, by the Schur complement over the poses (free poses: an active joint limit adds
+nothing). The identifiability report uses the same information.
+
+Diagnostics: the residuals' noise level against the configured one (`noise_ratio`); per joint, its
+per-frame std given p (markers and couplings, at the residuals' noise level, median over the
+frames): joints it leaves undetermined (std at least that of a uniform spread over the limits) get
+one line, the others a warning when their motion beyond that noise is small.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass, replace
-from typing import Callable, Sequence
+from typing import Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -49,18 +59,26 @@ from scipy.optimize import least_squares
 
 from .errors import CalibrationError
 from .identifiability import Direction, prior_decided_directions
-from .ik import align_base
 from .model import MarkerModel
+from .poses import (
+    DEFAULT_FRAMES,
+    SEED_ITERATIONS,
+    Couplings,
+    Progress,
+    farthest_point_sampling,
+    fit_poses,
+    integrate_poses,
+    limited_joints,
+    marker_positions,
+    pose_features,
+    seed_poses,
+    select_frames,
+)
 
 Array = npt.NDArray[np.float64]
-Progress = Callable[[str, int, int], None]
-"""progress(stage, done, total): called while calibrating ('seeding poses', 'solving')."""
 
-DEFAULT_FRAMES = 20
 DEFAULT_MIN_RANGE_RAD = np.radians(10.0)
-MAX_CANDIDATES = 2000  # frames of a long recording looked at (evenly spaced) when choosing N
 ROBUST_LOSSES = ("huber", "soft_l1", "cauchy")
-_SEED_ITERATIONS = 30  # Levenberg-Marquardt iterations of the IK seeding every frame
 _PASS_EVALUATIONS = 10  # joint steps per pass before the poses are refined and the variables rebuilt
 _SETTLED_EVALUATIONS = 2  # a pass meeting the tolerances within this many evaluations ends the solve
 _REFINE_ITERATIONS = 10  # Levenberg-Marquardt iterations refining the poses at the start of a pass
@@ -73,6 +91,7 @@ _REFIT_ITERATIONS = 12  # Levenberg-Marquardt iterations of each random start
 _WARM_START_FRAMES = 100  # above this many frames, a spread-out subset of this size is solved first
 _WEIGHT_TOLERANCE = 1e-3  # robust weights have settled when none moves more than this
 _ON_LIMIT = 1e-9  # a pose coordinate this close to a joint limit is on it
+_NOISE_RATIO_WARNING = 1.5  # residuals this many times larger or smaller than the configured noise get a warning
 
 
 @dataclass(frozen=True)
@@ -88,7 +107,8 @@ class CalibrationResult:
         initial: The starting parameters (P,) (the input model's `p`).
         prior: The prior means (P,) (the input model's `params.values`).
         covariance: Posterior covariance of the parameters (P, P).
-        information: The data's Fisher information on the parameters (P, P), poses eliminated.
+        information: The Fisher information of the markers and couplings on the parameters
+            (P, P), poses eliminated (the priors on p excluded).
         at_bound: (P,) True where the estimate sits on a bound (its std ignores the bound).
         prior_decided: (P,) True where a parameter moves much along an `unidentified` direction.
         frames: Indices (N,) of the recording's frames used.
@@ -98,10 +118,16 @@ class CalibrationResult:
         solver_s: Wall time of the whole calibration [s].
         unidentified: The directions the data leaves to the priors, one line each.
         directions: The same as `identifiability.Direction` values.
-        warnings: One line each: a joint that barely moves, an unseen marker, a bound hit.
+        warnings: One line each: residuals off the configured noise, the joints the markers do
+            not determine frame by frame (one line), a joint that barely moves, an unseen
+            marker, a bound hit.
         joint_motion: Range of motion (n_joints,) of each tracked joint over the frames, noise
             removed (`_joint_motion`) [rad] or [m]: noisy poses alone do not make a joint look as
             if it moved.
+        undetermined: Tracked joints whose value one frame's markers (and couplings) do not
+            determine (`_undetermined_joints`).
+        noise_ratio: sqrt(chi-square / degrees of freedom) of the whitened residuals at the
+            optimum: about 1 when `noise.marker_std` is the data's noise.
         weights: Final robust weights (N, M) (1 for least squares, 0 where not seen).
         robust: The robust loss used, or None.
         iterations: Jacobian evaluations of the solver.
@@ -125,6 +151,8 @@ class CalibrationResult:
     directions: tuple[Direction, ...]
     warnings: list[str]
     joint_motion: Array
+    undetermined: tuple[str, ...]
+    noise_ratio: float
     weights: Array
     robust: str | None
     iterations: int
@@ -183,153 +211,6 @@ def _check_markers(model: MarkerModel, markers: npt.ArrayLike) -> Array:
     return markers
 
 
-def min_visible_markers(model: MarkerModel) -> int:
-    """Markers a frame needs to be chosen: more coordinates than its pose has unknowns (3 for a floating base)."""
-    return max(model.nv // 3 + 1, 3 if model.floating else 1)
-
-
-# poses, many at once ----------------------------------------------------------------------------
-
-
-def _integrate(model: MarkerModel, qs: Array, vs: Array) -> Array:
-    """q ⊕ v for N configurations (N, nq) and tangents (N, nv): a sum when every joint is a vector space."""
-    if model.nq == model.nv:
-        return qs + vs
-    return np.array([model.integrate(q, v) for q, v in zip(qs, vs)])
-
-
-def _limited(model: MarkerModel) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Configuration and tangent indices (L,) of the joints with finite limits (1-dof joints)."""
-    joints = [j for j in model.pin_model.joints[1:] if j.nq == 1 and j.nv == 1 and np.isfinite(model.lower[j.idx_q])]
-    return np.array([j.idx_q for j in joints], dtype=np.int64), np.array([j.idx_v for j in joints], dtype=np.int64)
-
-
-def _positions(model: MarkerModel, qs: Array) -> Array:
-    """Marker positions (N, M, 3) [m] at configurations qs (N, nq), current parameters."""
-    out = np.empty((len(qs), model.n_markers, 3))
-    for i, q in enumerate(qs):
-        out[i] = model.kinematics(q)[0]
-    return out
-
-
-def _fit_poses(model: MarkerModel, targets: Array, weight: Array, q0: Array, iterations: int) -> tuple[Array, Array]:
-    """Levenberg-Marquardt on B poses at once, the model's current parameters, limits respected.
-
-    The batched twin of `ik.solve_ik` (same damped Gauss-Newton on the noise-weighted residual,
-    clipped to the joint limits), vectorised over the poses.
-
-    Args:
-        targets: Marker frames (B, M, 3) [m], NaN = missing.
-        weight: sqrt(weight) / σ per marker (B, M) [1/m], 0 where not to count.
-        q0: Starting configurations (B, nq).
-        iterations: Iterations (each evaluates every pose once).
-
-    Returns:
-        The fitted configurations (B, nq) and their costs 1/2 Σ (weight |r|)² (B,).
-    """
-    limit_q, _ = _limited(model)
-    lo, hi = model.lower[limit_q], model.upper[limit_q]
-    targets = np.nan_to_num(targets)
-    w = weight[:, :, None]  # (B, M, 1)
-    n, m, nv = len(q0), model.n_markers, model.nv
-
-    def evaluate(qs: Array) -> tuple[Array, Array, Array]:
-        positions = np.empty((n, m, 3))
-        jac = np.empty((n, m, 3, nv))
-        for b, q in enumerate(qs):
-            positions[b], jac[b] = model.kinematics(q)
-        r = ((positions - targets) * w).reshape(n, 3 * m)
-        return r, (jac * w[..., None]).reshape(n, 3 * m, nv), 0.5 * np.sum(r**2, axis=1)
-
-    q = q0.copy()
-    q[:, limit_q] = np.clip(q[:, limit_q], lo, hi)
-    r, jac, cost = evaluate(q)
-    damping = np.full(n, 1e-3)
-    eye = np.eye(nv)
-    for _ in range(iterations):
-        jac_t = jac.transpose(0, 2, 1)
-        hessian = jac_t @ jac  # (B, nv, nv)
-        gradient = (jac_t @ r[:, :, None])[:, :, 0]
-        diagonal = np.diagonal(hessian, axis1=1, axis2=2)
-        damped = hessian + damping[:, None, None] * (diagonal[:, :, None] * eye + 1e-9 * eye)
-        step = -np.linalg.solve(damped, gradient[:, :, None])[:, :, 0]
-        trial = _integrate(model, q, step)
-        trial[:, limit_q] = np.clip(trial[:, limit_q], lo, hi)
-        r_t, jac_t, cost_t = evaluate(trial)
-        better = cost_t < cost
-        q[better], r[better], jac[better], cost[better] = trial[better], r_t[better], jac_t[better], cost_t[better]
-        damping = np.where(better, damping / 3.0, damping * 4.0)
-    return q, cost
-
-
-def seed_poses(model: MarkerModel, frames: Array) -> Array:
-    """IK pose (K, nq) of each frame (K, M, 3) [m] on the model's current parameters.
-
-    From the zero pose (a floating base first aligned by Kabsch), as `ik.solve_ik`, batched.
-    """
-    q0 = np.tile(model.neutral(), (len(frames), 1))
-    if model.floating:
-        q0 = np.array([align_base(model, frame, q) for frame, q in zip(frames, q0)])
-    weight = np.where(np.isnan(frames).any(axis=2), 0.0, 1.0 / model.marker_std)
-    return _fit_poses(model, frames, weight, q0, _SEED_ITERATIONS)[0]
-
-
-# frame selection --------------------------------------------------------------------------------
-
-
-def _pose_features(model: MarkerModel, qs: Array) -> Array:
-    """Model marker positions (K, 3M) [m] at poses qs, a floating base put at its prior: where the pose puts the markers."""
-    if model.floating:
-        qs = qs.copy()
-        qs[:, :7] = model.neutral()[:7]
-    return _positions(model, qs).reshape(len(qs), -1)
-
-
-def farthest_point_sampling(features: Array, n: int) -> npt.NDArray[np.int64]:
-    """n row indices (sorted) of features (K, D) spread out: start farthest from the mean, then greedily farthest."""
-    chosen = [int(np.argmax(np.linalg.norm(features - features.mean(axis=0), axis=1)))]
-    distance = np.linalg.norm(features - features[chosen[0]], axis=1)
-    for _ in range(min(n, len(features)) - 1):
-        k = int(np.argmax(distance))
-        chosen.append(k)
-        distance = np.minimum(distance, np.linalg.norm(features - features[k], axis=1))
-    return np.array(sorted(chosen), dtype=np.int64)
-
-
-def select_frames(
-    model: MarkerModel, markers: Array, n: int = DEFAULT_FRAMES, progress: Progress | None = None
-) -> tuple[npt.NDArray[np.int64], Array]:
-    """n frames of a recording (T, M, 3) that span its range of motion, and their IK poses (n, nq).
-
-    Candidates: the frames seeing the most markers (the largest count k >= `min_visible_markers`
-    that at least n frames reach; at most MAX_CANDIDATES of them, evenly spaced). Each is solved
-    by IK and described by where its pose puts the markers; farthest-point sampling in that space
-    picks n.
-    """
-    n_visible = (~np.isnan(markers).any(axis=2)).sum(axis=1)  # (T,)
-    threshold = min_visible_markers(model)
-    for k in range(model.n_markers, threshold - 1, -1):
-        if np.count_nonzero(n_visible >= k) >= n:
-            threshold = k
-            break
-    candidates = np.flatnonzero(n_visible >= threshold)
-    if candidates.size == 0:
-        raise CalibrationError(
-            f"markers: no frame sees {threshold} or more of the {model.n_markers} markers, which a frame needs to tell its pose; record with fewer occlusions"
-        )
-    if candidates.size > MAX_CANDIDATES:
-        candidates = candidates[np.unique(np.linspace(0, candidates.size - 1, MAX_CANDIDATES).round().astype(np.int64))]
-    if progress is not None:
-        progress("seeding poses", 0, 1)
-    qs = seed_poses(model, markers[candidates])
-    if progress is not None:
-        progress("seeding poses", 1, 1)
-    if candidates.size <= n:
-        return candidates, qs
-    picked = farthest_point_sampling(_pose_features(model, qs), n)
-    return candidates[picked], qs[picked]
-
-
 def _frame_indices(model: MarkerModel, markers: Array, frames, progress: Progress | None) -> tuple[npt.NDArray[np.int64], Array]:
     """The frames to use and their IK seeds: chosen (None / a count) or given (indices)."""
     if frames is None or isinstance(frames, (int, np.integer)):
@@ -366,7 +247,8 @@ def _tangent_is_not_identity(model: MarkerModel) -> bool:
 class _Problem:
     """Residuals and Jacobian blocks of the MAP problem over x = [v_1 .. v_N, p_free].
 
-    Rows: observation k (marker m_k seen in frame f_k) owns 3, scaled by sqrt(w_k) / σ_m; each
+    Rows: observation k (marker m_k seen in frame f_k) owns 3, scaled by sqrt(w_k) / σ_m; then
+    each frame's n_c coupling rows (`poses.Couplings`), which touch only its own pose; then each
     free parameter's prior one. A pose is evaluated with its bounded joints clipped to their
     limits, so the cost is flat past a limit; `project` moves such coordinates back onto the limit
     between passes, which leaves the cost unchanged.
@@ -389,9 +271,10 @@ class _Problem:
         self.weights = np.ones(len(self.frame_of))  # robust weights (K,)
         self.n_obs = len(self.frame_of)
         self.n_x = self.n_v + len(free)
-        self.n_rows = 3 * self.n_obs + len(free)
+        self.couplings = Couplings(model)
+        self.n_rows = 3 * self.n_obs + self.n_frames * len(self.couplings) + len(free)
         self.needs_dintegrate = _tangent_is_not_identity(model)
-        self.limit_q, self.limit_v = _limited(model)  # (L,) configuration and tangent indices
+        self.limit_q, self.limit_v = limited_joints(model)  # (L,) configuration and tangent indices
         self.limit_lo, self.limit_hi = model.lower[self.limit_q], model.upper[self.limit_q]
 
     # x <-> (p, q)
@@ -403,7 +286,7 @@ class _Problem:
 
     def poses(self, x: Array) -> Array:
         """Configurations (N, nq): seed ⊕ v, bounded joints clipped to their limits."""
-        qs = _integrate(self.model, self.seeds, x[: self.n_v].reshape(self.n_frames, self.nv))
+        qs = integrate_poses(self.model, self.seeds, x[: self.n_v].reshape(self.n_frames, self.nv))
         qs[:, self.limit_q] = np.clip(qs[:, self.limit_q], self.limit_lo, self.limit_hi)
         return qs
 
@@ -448,17 +331,26 @@ class _Problem:
     def marker_residuals(self, x: Array) -> Array:
         """Unweighted 3-vector residuals h - y (K, 3) [m]."""
         self.model.set_params(self.params(x))
-        return _positions(self.model, self.poses(x))[self.frame_of, self.marker_of] - self.target
+        return marker_positions(self.model, self.poses(x))[self.frame_of, self.marker_of] - self.target
+
+    def coupling_residuals(self, x: Array) -> Array:
+        """Whitened coupling residuals (N, n_c) of every frame's pose."""
+        return self.couplings.residuals(self.poses(x))
+
+    def prior_residuals(self, x: Array) -> Array:
+        """Whitened prior residuals (n_free,) of the free parameters."""
+        return (x[self.n_v :] - self.prior[self.free]) * self.prior_rows
 
     def residuals(self, x: Array) -> Array:
+        """Every row (n_rows,): observations, couplings, parameter priors."""
         r_obs = self.marker_residuals(x) * self.row_scale()[:, None]
-        r_prior = (x[self.n_v :] - self.prior[self.free]) * self.prior_rows
-        return np.concatenate([r_obs.reshape(-1), r_prior])
+        return np.concatenate([r_obs.reshape(-1), self.coupling_residuals(x).reshape(-1), self.prior_residuals(x)])
 
     def frame_jacobians(self, x: Array, limits: bool = True) -> tuple[Array, Array]:
-        """Scaled d r / d v_i (N, 3M, nv) and d r / d p_free (N, 3M, n_free) of every frame's rows at x.
+        """Scaled d r / d v_i (N, R, nv) and d r / d p_free (N, R, n_free) of every frame's R = 3M + n_c rows at x.
 
-        Rows of markers not seen are zero. With `limits`, pose coordinates past a limit, and those
+        A frame's rows: its 3M marker rows (zero where a marker is not seen), then its n_c
+        coupling rows (no parameter in them). With `limits`, pose coordinates past a limit, and those
         on a limit that the data pushes outwards, have zero columns: the linear model the solver
         trusts never promises a decrease the clipped cost cannot give.
         """
@@ -473,13 +365,19 @@ class _Problem:
         scale = np.repeat(self.frame_scale(), 3, axis=1)[:, :, None]  # (N, 3M, 1)
         jq = jq.reshape(n, 3 * m, self.nv) * scale
         jp = jp[..., self.free].reshape(n, 3 * m, len(self.free)) * scale
+        n_c = len(self.couplings)
+        if n_c:
+            jq = np.concatenate([jq, np.broadcast_to(self.couplings.jacobian, (n, n_c, self.nv))], axis=1)
+            jp = np.concatenate([jp, np.zeros((n, n_c, len(self.free)))], axis=1)
         if not limits:
             return jq, jp
         held = self.held(x)
         on_limit = self.held(x, tolerance=_ON_LIMIT) & ~held
         if on_limit.any():
-            r = np.nan_to_num(positions - self.markers).reshape(n, 3 * m, 1) * scale
-            gradient = (jq.transpose(0, 2, 1) @ r)[:, :, 0]  # d cost / d v (N, nv)
+            r = (np.nan_to_num(positions - self.markers).reshape(n, 3 * m, 1) * scale)[:, :, 0]
+            if n_c:
+                r = np.concatenate([r, self.coupling_residuals(x)], axis=1)
+            gradient = (jq.transpose(0, 2, 1) @ r[:, :, None])[:, :, 0]  # d cost / d v (N, nv)
             q = self.seeds[:, self.limit_q] + x[: self.n_v].reshape(n, self.nv)[:, self.limit_v]
             upper = q > 0.5 * (self.limit_lo + self.limit_hi)
             outwards = np.zeros_like(held)
@@ -495,26 +393,33 @@ class _Problem:
         return jq_t @ jq, jq_t @ jp, flat.T @ flat
 
     def information(self, x: Array) -> tuple[Array, Array]:
-        """The data's Fisher information on p_free (n_free, n_free), poses eliminated (Schur complement),
-        and each pose's variance given p (N, nv), diag(A_i^+).
+        """The Fisher information of the markers and couplings on p_free (n_free, n_free), poses
+        eliminated (Schur complement), and each pose's variance given p (N, nv), diag(A_i^-1).
 
         A pose pushed against a joint limit counts as free all the same: what the markers tell,
-        not what a limit adds (a limit reached by noise is no reliable information).
+        not what a limit adds (a limit reached by noise is no reliable information). A pose
+        direction the frame does not see (eigenvalue of A_i below 1e-10 of its largest) tells p
+        nothing, and its variance is huge (its eigenvalue floored there), not zero.
         """
         a, b, c = self.normal_blocks(*self.frame_jacobians(x, limits=False))
-        a_inv = np.linalg.pinv(a, rcond=1e-10, hermitian=True)
-        info = c - np.sum(b.transpose(0, 2, 1) @ a_inv @ b, axis=0)
-        return 0.5 * (info + info.T), np.diagonal(a_inv, axis1=1, axis2=2).copy()
+        lam, vec = np.linalg.eigh(a)  # (N, nv), (N, nv, nv)
+        floor = 1e-10 * np.maximum(lam.max(axis=1, keepdims=True), 1e-300)
+        inv = np.where(lam > floor, 1.0 / np.maximum(lam, floor), 0.0)
+        a_pinv = (vec * inv[:, None, :]) @ vec.transpose(0, 2, 1)
+        info = c - np.sum(b.transpose(0, 2, 1) @ a_pinv @ b, axis=0)
+        pose_var = np.sum(vec**2 / np.maximum(lam, floor)[:, None, :], axis=2)
+        return 0.5 * (info + info.T), pose_var
 
     def fit_poses(self, x: Array, frames: npt.NDArray[np.int64], q0: Array, iterations: int) -> tuple[Array, Array]:
         """Each of `frames` (B,) refitted from q0 (B, nq), the parameters of x held: poses (B, nq), costs (B,)."""
         self.model.set_params(self.params(x))
-        return _fit_poses(self.model, self.markers[frames], self.frame_scale()[frames], q0, iterations)
+        return fit_poses(self.model, self.couplings, self.markers[frames], self.frame_scale()[frames], q0, iterations)
 
     def frame_costs(self, x: Array) -> Array:
-        """Marker cost 1/2 Σ w |r|² / σ² of each frame (N,) at x."""
+        """Cost of each frame (N,) at x: markers 1/2 Σ w |r|² / σ² and couplings (what `fit_poses` minimises)."""
         r = self.marker_residuals(x) * self.row_scale()[:, None]
-        return 0.5 * np.bincount(self.frame_of, np.sum(r**2, axis=1), minlength=self.n_frames)
+        markers = np.bincount(self.frame_of, np.sum(r**2, axis=1), minlength=self.n_frames)
+        return 0.5 * (markers + np.sum(self.coupling_residuals(x) ** 2, axis=1))
 
 
 class _Preconditioned:
@@ -527,8 +432,8 @@ class _Preconditioned:
         p_w = p_w,ref + L^-T w - S_ww^-1 S_wb (b - b_ref)        (S_ww = L L')
         v_i = v_i,ref + A_i^-1/2 u_i - A_i^+ B_i (p - p_ref)
 
-    (A_i = Jq'Jq, B_i = Jq'Jp of frame i; S the posterior information on p, poses eliminated).
-    At x_ref the normal matrix is then the identity but for the small block of b, so LSMR needs a
+    (A_i = Jq'Jq, B_i = Jq'Jp of frame i over its marker and coupling rows; S the posterior
+    information on p, poses eliminated). At x_ref the normal matrix is then the identity but for the small block of b, so LSMR needs a
     handful of iterations whatever N. A frame's rows touch only its own u_i and the parameters.
     """
 
@@ -558,8 +463,9 @@ class _Preconditioned:
         self.dp_dwb[np.ix_(w, np.arange(w.size))] = scipy.linalg.solve_triangular(chol, np.eye(w.size), lower=True).T
         self.dp_dwb[np.ix_(w, w.size + np.arange(bb.size))] = -follow_w
         self.dp_dwb[bb, w.size + np.arange(bb.size)] = 1.0
-        # CSR pattern: observation k's 3 rows hold [u_f (nv), w, b]; the n_free prior rows [w, b]
-        row_frames = np.repeat(problem.frame_of, 3)
+        # CSR pattern: observation k's 3 rows and frame f's n_c coupling rows hold [u_f (nv), w, b];
+        # the n_free prior rows [w, b]
+        row_frames = np.concatenate([np.repeat(problem.frame_of, 3), np.repeat(np.arange(n), len(problem.couplings))])
         param_cols = n * nv + np.arange(n_free)
         cols = np.concatenate(
             [row_frames[:, None] * nv + np.arange(nv)[None, :], np.broadcast_to(param_cols, (len(row_frames), n_free))], axis=1
@@ -598,13 +504,14 @@ class _Preconditioned:
         return self.problem.residuals(self.x(z))
 
     def jacobian(self, z: Array) -> scipy.sparse.csr_matrix:
-        """d r / d z, sparse (3K + n_free, N nv + n_free): per frame [Jq A^-1/2, (Jp - Jq A^+ B) dp/d[w, b]]."""
+        """d r / d z, sparse (n_rows, N nv + n_free): per frame [Jq A^-1/2, (Jp - Jq A^+ B) dp/d[w, b]]."""
         pr = self.problem
-        jq, jp = pr.frame_jacobians(self.x(z))  # (N, 3M, nv), (N, 3M, n_free)
+        jq, jp = pr.frame_jacobians(self.x(z))  # (N, 3M + n_c, nv), (N, 3M + n_c, n_free)
         rows = np.concatenate([jq @ self.whiten, (jp - jq @ self.follow) @ self.dp_dwb], axis=2)
-        rows = rows.reshape(pr.n_frames, pr.model.n_markers, 3, -1)[pr.frame_of, pr.marker_of]  # seen markers only
+        n_marker_rows = 3 * pr.model.n_markers
+        markers = rows[:, :n_marker_rows].reshape(pr.n_frames, pr.model.n_markers, 3, -1)[pr.frame_of, pr.marker_of]  # seen only
         prior = pr.prior_rows[:, None] * self.dp_dwb  # (n_free, n_free)
-        data = np.concatenate([rows.reshape(-1), prior.reshape(-1)])
+        data = np.concatenate([markers.reshape(-1), rows[:, n_marker_rows:].reshape(-1), prior.reshape(-1)])
         return scipy.sparse.csr_matrix((data, self.indices, self.indptr), shape=self.shape)
 
 
@@ -782,13 +689,13 @@ def calibrate(
     x, early_refit, iterations = None, True, 0
     if len(indices) > _WARM_START_FRAMES:
         # many frames: solve a spread-out subset first, then start every frame from its parameters
-        subset = farthest_point_sampling(_pose_features(work, seeds), _WARM_START_FRAMES)
+        subset = farthest_point_sampling(pose_features(work, seeds), _WARM_START_FRAMES)
         sub = _Problem(work, markers[indices[subset]], seeds[subset], free)
         x_sub, iterations, _ = _solve(sub, robust, scale_m, progress, max_iterations)
         x = problem.x0()
         x[problem.n_v :] = x_sub[sub.n_v :]
         every = np.arange(problem.n_frames)
-        x = problem.reseed(x, every, problem.fit_poses(x, every, seeds, _SEED_ITERATIONS)[0])
+        x = problem.reseed(x, every, problem.fit_poses(x, every, seeds, SEED_ITERATIONS)[0])
         early_refit = False
     x, used, converged = _solve(problem, robust, scale_m, progress, max_iterations - iterations, x, early_refit)
     iterations += used
@@ -802,9 +709,8 @@ def calibrate(
     p_hat = problem.params(x)
     qs = problem.poses(x)
     residuals = problem.marker_residuals(x)
-    cost = _robust_cost(robust, residuals, problem.inv_sigma, scale_m[problem.marker_of]) + 0.5 * float(
-        np.sum(((p_hat[free] - problem.prior[free]) * problem.prior_rows) ** 2)
-    )
+    pseudo = 0.5 * float(np.sum(problem.coupling_residuals(x) ** 2) + np.sum(problem.prior_residuals(x) ** 2))
+    cost = _robust_cost(robust, residuals, problem.inv_sigma, scale_m[problem.marker_of]) + pseudo
     n_params = len(p_hat)
     information = np.zeros((n_params, n_params))
     information[np.ix_(free, free)], pose_var = problem.information(x)
@@ -827,8 +733,23 @@ def calibrate(
     for d in directions:
         for name, _ in d.parameters:
             prior_decided[prm.index(name)] = True
-    motion = _joint_motion(work, qs, pose_var)
-    warnings = _motion_warnings(work, motion, min_range_rad) + warnings
+    # the residuals' own noise level: sqrt(chi-square / degrees of freedom), 1 when noise.marker_std is right
+    weighted = residuals * problem.row_scale()[:, None]
+    noise_ratio = float(np.sqrt((float(np.sum(weighted**2)) + 2.0 * pseudo) / (problem.n_rows - problem.n_x)))
+    diagnostics = []
+    if not 1.0 / _NOISE_RATIO_WARNING < noise_ratio < _NOISE_RATIO_WARNING:
+        configured = float(np.median(work.marker_std))
+        diagnostics.append(
+            f"the marker residuals are {noise_ratio:.2f} x the configured noise (about {1000 * noise_ratio * configured:.1f} mm "
+            f"against noise.marker_std {1000 * configured:.1f} mm): the posterior stds assume the configured noise, the "
+            "joint motion checks use the residuals' level; "
+            + ("set noise.marker_std nearer the data's" if noise_ratio < 1 else "check noise.marker_std, outliers (robust loss) or the model")
+        )
+    # per-frame pose noise at the residuals' level; the median: a few near-blind frames must not hide the motion
+    noise_var = noise_ratio**2 * np.median(pose_var, axis=0)  # (nv,)
+    motion = _joint_motion(work, qs, noise_var)
+    undetermined = _undetermined_joints(work, noise_var)
+    warnings = diagnostics + _motion_warnings(work, motion, undetermined, min_range_rad) + warnings
     count = np.bincount(problem.marker_of, minlength=work.n_markers)
     square = np.bincount(problem.marker_of, np.sum(residuals**2, axis=1), minlength=work.n_markers)
     rms = np.where(count > 0, np.sqrt(square / np.maximum(count, 1)), np.nan)
@@ -857,6 +778,8 @@ def calibrate(
         directions=directions,
         warnings=warnings,
         joint_motion=motion,
+        undetermined=tuple(name for name, flag in zip(work.joint_names, undetermined) if flag),
+        noise_ratio=noise_ratio,
         weights=weights,
         robust=robust,
         iterations=iterations,
@@ -866,10 +789,33 @@ def calibrate(
 # diagnostics and the calibrated model -----------------------------------------------------------
 
 
-def _joint_motion(model: MarkerModel, qs: Array, pose_var: Array) -> Array:
-    """Range of motion (n_joints,) of each tracked joint over poses qs (N, nq), their noise variance (N, nv) removed.
+def _joint_spans(model: MarkerModel) -> Array:
+    """Width (n_joints,) of each tracked joint's limits [rad] or [m]: 2π for a continuous joint, the body's size for an unbounded prismatic one."""
+    out = np.empty(len(model.joint_names))
+    for n, name in enumerate(model.joint_names):
+        joint = model.pin_model.joints[model.pin_model.getJointId(name)]
+        span = model.upper[joint.idx_q] - model.lower[joint.idx_q] if joint.nq == 1 else 2.0 * np.pi
+        if not np.isfinite(span):
+            span = model.size_m if model.config.urdf_info.joints[name].type == "prismatic" else 2.0 * np.pi
+        out[n] = span
+    return out
 
-    sqrt(12 max(0, var(estimates) - c median(pose variance))): the width of a uniform spread with the
+
+def _undetermined_joints(model: MarkerModel, noise_var: Array) -> npt.NDArray[np.bool_]:
+    """(n_joints,) True where the markers do not determine a joint frame by frame.
+
+    That is, its typical per-frame std given the parameters (noise_var (nv,), markers and
+    couplings) is at least that of a uniform spread over its limits, span / sqrt(12): one frame's
+    markers tell no more about it than its limits do.
+    """
+    std = np.sqrt(noise_var[[model.joint_tangent_index(name) for name in model.joint_names]])
+    return std >= _joint_spans(model) / np.sqrt(12.0)
+
+
+def _joint_motion(model: MarkerModel, qs: Array, noise_var: Array) -> Array:
+    """Range of motion (n_joints,) of each tracked joint over poses qs (N, nq), the pose noise variance noise_var (nv,) removed.
+
+    sqrt(12 max(0, var(estimates) - c noise_var)): the width of a uniform spread with the
     variance the motion itself has, c = 1 + 2 sqrt(2 / (N - 1)) the two-sigma top of the sample
     variance that noise alone gives (so noisy poses do not pass for motion). Angles of continuous
     joints about their circular mean.
@@ -882,16 +828,25 @@ def _joint_motion(model: MarkerModel, qs: Array, pose_var: Array) -> Array:
         if joint.nq == 2:  # continuous: about the circular mean
             mean = np.arctan2(np.sin(v).mean(), np.cos(v).mean())
             v = np.angle(np.exp(1j * (v - mean)))
-        noise = np.median(pose_var[:, model.joint_tangent_index(name)])  # a few near-blind frames must not hide the motion
+        noise = noise_var[model.joint_tangent_index(name)]
         spread = np.var(v, ddof=1) - (1.0 + 2.0 * np.sqrt(2.0 / (len(v) - 1))) * noise if len(v) > 1 else 0.0
         out[n] = np.sqrt(12.0 * max(spread, 0.0))
     return out
 
 
-def _motion_warnings(model: MarkerModel, ranges: Array, min_range_rad: float) -> list[str]:
-    """One warning per tracked joint that barely moves over the frames used."""
+def _motion_warnings(model: MarkerModel, ranges: Array, undetermined: npt.NDArray[np.bool_], min_range_rad: float) -> list[str]:
+    """One line for the joints the markers do not determine frame by frame, one warning per other joint that barely moves."""
     warnings = []
-    for name, span in zip(model.joint_names, ranges):
+    if undetermined.any():
+        names = ", ".join(name for name, flag in zip(model.joint_names, undetermined) if flag)
+        warnings.append(
+            f"joints not determined frame by frame by the markers (one frame's markers tell no more about them than their limits: "
+            f"too few markers beyond them, or too close): {names}; what their motion would reveal is left to the priors"
+            + ("/couplings" if model.config.couplings else "")
+        )
+    for name, span, blind in zip(model.joint_names, ranges, undetermined):
+        if blind:
+            continue
         if model.config.urdf_info.joints[name].type == "prismatic":
             i = model.pin_model.joints[model.pin_model.getJointId(name)].idx_q
             limits = model.upper[i] - model.lower[i]

@@ -1,10 +1,17 @@
 """What the markers can tell: parameter directions the data leaves to the priors.
 
 The per-frame poses are nuisance unknowns: each frame's Fisher information on p is the Schur
-complement Jp' W Jp - Jp' W Jq (Jq' W Jq)^+ Jq' W Jp (W = 1 / marker variance). In coordinates
-whitened by the prior stds, an eigenvalue of the summed information is the ratio of what the
-data tells along that direction to what the prior tells; a ratio below `threshold` means the
-prior decides it.
+complement Jp' W Jp - Jp' W Jq (Jq' W Jq + C'C)^+ Jq' W Jp (W = 1 / marker variance, C the
+config's soft couplings as whitened rows on the pose: part of the model, like the priors on p).
+In coordinates whitened by the prior stds, an eigenvalue of the summed information is the ratio
+of what the data tells along that direction to what the prior tells; a ratio below `threshold`
+means the prior decides it.
+
+Those directions span a subspace; within it any orthonormal basis is as true as the eigenvectors,
+which are arbitrary where ratios (nearly) coincide: five fingers each with one invisible
+direction give a 5-dimensional null space whose eigenvectors mix the fingers. The directions
+reported are the subspace's sparsest basis (varimax), rotated separately among the invisible
+directions (ratio < `INVISIBLE`) and among the weakly seen ones, each with its own ratio.
 """
 
 from __future__ import annotations
@@ -15,10 +22,14 @@ import numpy as np
 import numpy.typing as npt
 
 from .model import MarkerModel
+from .poses import Couplings
 
 Array = npt.NDArray[np.float64]
 DEFAULT_THRESHOLD = 0.1
 DEFAULT_FRAMES = 20
+INVISIBLE = 1e-6  # data/prior information ratio below which a direction counts as invisible
+_VARIMAX_ITERATIONS = 200
+_VARIMAX_TOLERANCE = 1e-12
 
 
 @dataclass(frozen=True)
@@ -43,24 +54,25 @@ class Direction:
 
 
 def frame_information(model: MarkerModel, p: Array, qs: Array, visible: Array | None = None) -> Array:
-    """Fisher information on p (P, P) of frames at poses qs (N, nq), poses eliminated.
+    """Fisher information on p (P, P) of frames at poses qs (N, nq), poses eliminated (couplings included).
 
     Args:
         visible: Optional (N, M) mask of markers seen in each frame.
     """
-    weights = np.repeat(1.0 / model.marker_std**2, 3)
-    info = np.zeros((len(p), len(p)))
     model.set_params(p)
-    for i, q in enumerate(qs):
-        positions, jq = model.kinematics(q)
-        jp = model.param_jacobian(positions).reshape(-1, len(p))
-        jq = jq.reshape(-1, model.nv)
-        w = weights if visible is None else weights * np.repeat(visible[i], 3)
-        a = jp.T @ (w[:, None] * jp)
-        b = jp.T @ (w[:, None] * jq)
-        c = jq.T @ (w[:, None] * jq)
-        info += a - b @ np.linalg.pinv(c, rcond=1e-10, hermitian=True) @ b.T
-    return info
+    _, jq, jp = model.batch_kinematics(qs)
+    n = len(qs)
+    w = np.broadcast_to(np.repeat(1.0 / model.marker_std**2, 3), (n, 3 * model.n_markers))
+    if visible is not None:
+        w = w * np.repeat(visible, 3, axis=1)
+    jq, jp = jq.reshape(n, -1, model.nv), jp.reshape(n, -1, len(p))  # (N, 3M, nv), (N, 3M, P)
+    coupling = Couplings(model).jacobian
+    wjq = w[:, :, None] * jq
+    a = jp.transpose(0, 2, 1) @ (w[:, :, None] * jp)  # (N, P, P)
+    b = jp.transpose(0, 2, 1) @ wjq  # (N, P, nv)
+    c = jq.transpose(0, 2, 1) @ wjq + coupling.T @ coupling  # (N, nv, nv)
+    info = np.sum(a - b @ np.linalg.pinv(c, rcond=1e-10, hermitian=True) @ b.transpose(0, 2, 1), axis=0)
+    return 0.5 * (info + info.T)
 
 
 def spanning_poses(model: MarkerModel, n: int = DEFAULT_FRAMES, seed: int = 0) -> Array:
@@ -90,32 +102,58 @@ def prior_decided_directions(
         information = frame_information(model, model.p, qs, visible)
     info = information[np.ix_(free, free)]
     scale = model.params.std[free]
-    ratios, vectors = np.linalg.eigh(scale[:, None] * info * scale[None, :])
+    whitened = scale[:, None] * info * scale[None, :]
+    ratios, vectors = np.linalg.eigh(whitened)
+    invisible, weak = ratios < INVISIBLE, (ratios >= INVISIBLE) & (ratios < threshold)
+    basis = np.concatenate([_varimax(vectors[:, invisible]), _varimax(vectors[:, weak])], axis=1)  # (n_free, k)
+    if basis.shape[1] == 0:
+        return []
+    basis = basis * np.sign(basis[np.argmax(np.abs(basis), axis=0), np.arange(basis.shape[1])])
+    direction_ratios = np.maximum(np.einsum("ik,ij,jk->k", basis, whitened, basis), 0.0)
+    joints = _compensating_joints(model, qs, free, scale[:, None] * basis)
     directions = []
-    for ratio, v in zip(ratios, vectors.T):
-        if ratio >= threshold:
-            break
-        v = v * np.sign(v[np.argmax(np.abs(v))])
+    for k in np.argsort(direction_ratios, kind="stable"):
+        v = basis[:, k]
         big = np.flatnonzero(np.abs(v) >= 0.3 * np.abs(v).max())
         big = big[np.argsort(-np.abs(v[big]))]
-        params = tuple((model.params.names[free[k]], float(v[k])) for k in big)
-        directions.append(Direction(params, _compensating_joints(model, qs, free, scale * v), float(max(ratio, 0.0))))
+        params = tuple((model.params.names[free[i]], float(v[i])) for i in big)
+        directions.append(Direction(params, joints[k], float(direction_ratios[k])))
     return directions
 
 
-def _compensating_joints(model: MarkerModel, qs: Array, free: Array, dp_free: Array) -> tuple[str, ...]:
-    """Joints whose angles move most (least squares) to cancel a parameter change dp."""
-    dp = np.zeros(len(model.p))
+def _varimax(vectors: Array) -> Array:
+    """The orthonormal basis (n, k) of the span of orthonormal `vectors` (n, k) with the sparsest loadings (varimax)."""
+    k = vectors.shape[1]
+    if k < 2:
+        return vectors
+    rotation = np.eye(k)
+    objective = 0.0
+    for _ in range(_VARIMAX_ITERATIONS):
+        loadings = vectors @ rotation
+        u, s, vt = np.linalg.svd(vectors.T @ (loadings**3 - loadings * np.sum(loadings**2, axis=0) / len(vectors)))
+        rotation = u @ vt
+        if s.sum() <= objective * (1.0 + _VARIMAX_TOLERANCE):
+            break
+        objective = s.sum()
+    return vectors @ rotation
+
+
+def _compensating_joints(model: MarkerModel, qs: Array, free: Array, dp_free: Array) -> list[tuple[str, ...]]:
+    """For each parameter change dp (columns of dp_free (n_free, k)): the joints whose values move most
+    (least squares, couplings included) to cancel it."""
+    n, k = len(qs), dp_free.shape[1]
+    dp = np.zeros((len(model.p), k))
     dp[free] = dp_free
-    shift = np.zeros(model.nv)
-    for q in qs:
-        positions, jq = model.kinematics(q)
-        jp = model.param_jacobian(positions).reshape(-1, len(dp))
-        dq, *_ = np.linalg.lstsq(jq.reshape(-1, model.nv), -jp @ dp, rcond=1e-10)
-        shift += np.abs(dq)
-    shift /= len(qs)
-    if shift.max() < 1e-3:
-        return ()
-    return tuple(
-        name for name in model.joint_names if shift[model.joint_tangent_index(name)] >= 0.3 * shift.max()
-    )
+    _, jq, jp = model.batch_kinematics(qs)
+    coupling = Couplings(model).jacobian
+    jq = np.concatenate([jq.reshape(n, -1, model.nv), np.broadcast_to(coupling, (n,) + coupling.shape)], axis=1)
+    moved = np.concatenate([jp.reshape(n, -1, len(model.p)) @ dp, np.zeros((n, len(coupling), k))], axis=1)
+    shift = np.mean(np.abs(np.linalg.pinv(jq, rcond=1e-10) @ -moved), axis=0)  # (nv, k)
+    columns = [model.joint_tangent_index(name) for name in model.joint_names]
+    out = []
+    for s in shift.T:
+        if s.max() < 1e-3:
+            out.append(())
+        else:
+            out.append(tuple(name for name, c in zip(model.joint_names, columns) if s[c] >= 0.3 * s.max()))
+    return out

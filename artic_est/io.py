@@ -119,9 +119,11 @@ def calibrated_config_dict(result: "CalibrationResult", path: str | os.PathLike,
         "cost": _number(result.cost),
         "solver_s": round(float(result.solver_s), 3),
         "robust": result.robust,
+        "noise_ratio": _number(result.noise_ratio),
         "unidentified": list(result.unidentified),
         "prior_decided": [n for n, flag in zip(result.model.params.names, result.prior_decided) if flag],
         "at_bound": [n for n, flag in zip(result.model.params.names, result.at_bound) if flag],
+        "undetermined_joints": list(result.undetermined),
         "warnings": list(result.warnings),
     }
     return out

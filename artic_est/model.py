@@ -310,32 +310,14 @@ class MarkerModel:
 
     def param_jacobian(self, positions: Array) -> Array:
         """d h / d p (M, 3, P) at the configuration of the last `kinematics` call, whose positions are given."""
-        prm = self.params
-        out = np.zeros((self.n_markers, 3, len(prm)))
-        rot_base = self._rot_base
-        joint_rot = self._placements[:, :9].reshape(-1, 3, 3).transpose(0, 2, 1)  # column-major -> (n_joints, 3, 3)
-        if not self.floating:
-            out[:, :, 0:3] = np.eye(3)
-            root = (positions - self._trans_base) @ rot_base  # root-frame positions (M, 3)
-            # d(R_prior exp(r) x)/dr = -R [x]x Jexp3(r)
-            out[:, :, 3:6] = -np.einsum("ij,mjk,kl->mil", rot_base, _skew(root), pin.Jexp3(self._base_r))
-        for k, j in enumerate(self._segment_joint):
-            parent = self.pin_model.parents[j]
-            direction = rot_base @ joint_rot[parent] @ self._segment_parent_rot[k] @ self._segment_axis[k]
-            out[self._segment_moves[k], :, prm.segments.start + k] = direction
-        marker_rot = np.einsum("ij,mjk,mkl->mil", rot_base, joint_rot[self._marker_joint], self._link_rot)
-        for i in range(self.n_markers):
-            start = prm.offsets.start + 3 * i
-            out[i, :, start : start + 3] = marker_rot[i]
-        return out
+        return self._param_jacobians(positions[None], self._placements[None])[0]
 
     def batch_kinematics(self, qs: npt.ArrayLike) -> tuple[Array, Array, Array]:
         """Kinematics of N configurations qs (N, nq) at the current parameters, fresh arrays.
 
         Returns:
             positions (N, M, 3) [m], d positions / d v (N, M, 3, nv) (LOCAL_WORLD_ALIGNED) and
-            d positions / d p (N, M, 3, P), the last computed for all N at once (what
-            `param_jacobian` gives frame by frame).
+            d positions / d p (N, M, 3, P) (`param_jacobian` of each).
         """
         qs = np.asarray(qs, dtype=float)
         n = len(qs)
@@ -345,24 +327,36 @@ class MarkerModel:
         for i, q in enumerate(qs):
             positions[i], jq[i] = self.kinematics(q)
             placements[i] = self._placements
+        return positions, jq, self._param_jacobians(positions, placements)
+
+    def _param_jacobians(self, positions: Array, placements: Array) -> Array:
+        """d h / d p (N, M, 3, P) of N configurations from their marker positions (N, M, 3) [m] and
+        joint placements (N, n_joints, 12) (data.oMi as `_placement_view` lays it out).
+
+        A segment length moves every marker its joint supports along the segment axis in the
+        world; an offset moves its marker by the rotation of the marker's link; a fixed base's
+        position moves everything, its rotation vector r turns everything about the root:
+        d(R_prior exp(r) x)/dr = -R [x]x Jexp3(r).
+        """
+        n = len(positions)
         prm = self.params
-        jp = np.zeros((n, self.n_markers, 3, len(prm)))
+        out = np.zeros((n, self.n_markers, 3, len(prm)))
         rot_base = self._rot_base
         joint_rot = placements[:, :, :9].reshape(n, -1, 3, 3).transpose(0, 1, 3, 2)  # column-major -> (N, n_joints, 3, 3)
         if not self.floating:
-            jp[..., 0:3] = np.eye(3)
+            out[..., 0:3] = np.eye(3)
             root = (positions - self._trans_base) @ rot_base  # root-frame positions (N, M, 3)
-            jp[..., 3:6] = -(rot_base @ _skew(root) @ pin.Jexp3(self._base_r))
+            out[..., 3:6] = -(rot_base @ _skew(root) @ pin.Jexp3(self._base_r))
         for k, j in enumerate(self._segment_joint):
             axis = self._segment_parent_rot[k] @ self._segment_axis[k]
             direction = rot_base @ joint_rot[:, self.pin_model.parents[j]] @ axis  # (N, 3)
-            column = jp[..., prm.segments.start + k]  # a view (N, M, 3)
+            column = out[..., prm.segments.start + k]  # a view (N, M, 3)
             column[:, self._segment_moves[k]] = direction[:, None, :]
         marker_rot = rot_base @ joint_rot[:, self._marker_joint] @ self._link_rot  # (N, M, 3, 3)
         for i in range(self.n_markers):
             start = prm.offsets.start + 3 * i
-            jp[:, i, :, start : start + 3] = marker_rot[:, i]
-        return positions, jq, jp
+            out[:, i, :, start : start + 3] = marker_rot[:, i]
+        return out
 
     def _ensure_params(self, p: npt.ArrayLike) -> None:
         p = np.asarray(p, dtype=float)

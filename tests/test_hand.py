@@ -199,6 +199,21 @@ def test_calibration_of_a_hand_25_percent_larger(hand):
     assert np.sqrt(np.mean(errors[:, :3] ** 2, axis=0)).max() <= 0.004
 
 
+def test_calibration_reports_each_distal_marker_about_its_joint(hand):
+    """Regression: the five exact null directions (each distal marker rotated about its DIP / IP axis)
+    are reported one per finger, as `check` lists them, not as arbitrary mixtures of the fingers."""
+    data, _ = simulate(hand, seconds=3.0, rate=100.0, noise=0.003, seed=2)
+    result = calibrate(hand, data.markers, frames=20)
+    invisible = [d for d in result.directions if d.ratio < 1e-6]
+    assert len(invisible) == 5, result.unidentified
+    joints = {"thumb": "thumb_ip"} | {f: f"{f}_dip" for f in FINGERS}
+    for finger, joint in joints.items():
+        (direction,) = [d for d in invisible if d.parameters[0][0].startswith(f"{finger}_distal.")]
+        assert {name for name, _ in direction.parameters} <= {f"{finger}_distal.x", f"{finger}_distal.z"}  # in the flexion plane
+        assert direction.joints == (joint,)
+        assert all(result.prior_decided[hand.params.index(name)] for name, _ in direction.parameters)
+
+
 # the real glove recording (an excerpt: 200 frames at 100 Hz, mm) --------------------------------
 
 
@@ -236,6 +251,27 @@ def test_glove_tracking_on_the_real_excerpt_fits_every_marker(glove_calibrated):
     assert _marker_rms(result.model, track, data.markers).max() <= 0.006
 
 
+def _coupling_gap(model: MarkerModel, qs: np.ndarray) -> float:
+    """Mean |DIP - 0.667 PIP| [rad] over the four fingers and poses qs (N, nq)."""
+    angles = np.array([model.joint_values(q) for q in qs])
+    pip = angles[:, [model.joint_names.index(f"{f}_pip") for f in FINGERS]]
+    dip = angles[:, [model.joint_names.index(f"{f}_dip") for f in FINGERS]]
+    return float(np.mean(np.abs(dip - 0.667 * pip)))
+
+
+def test_glove_calibration_with_couplings_keeps_them(glove_calibrated):
+    """glove_coupled.yaml on the same 15 frames: the calibrated poses keep DIP ≈ 2/3 PIP (measured gap 0.06 deg
+    against 23 deg uncoupled, where the markers leave the PIP/DIP split to chance), the fit stays as good,
+    and the estimates change (the couplings decide the split the markers do not)."""
+    glove, data, plain = glove_calibrated
+    coupled = MarkerModel.from_yaml(GLOVE_COUPLED)
+    result = calibrate(coupled, data.markers, frames=plain.frames)
+    assert _coupling_gap(coupled, result.q) < 0.1 * _coupling_gap(glove, plain.q)
+    assert result.rms_m.max() <= 0.002
+    assert np.max(np.abs(result.params - plain.params)) > 1e-4  # [m]
+    assert not {f"{f}_dip" for f in FINGERS} & set(result.undetermined)
+
+
 def test_glove_coupling_pulls_dip_towards_two_thirds_of_pip(glove_calibrated):
     _, data, result = glove_calibrated
     coupled = MarkerModel.from_yaml(GLOVE_COUPLED).with_params(result.params)
@@ -243,8 +279,5 @@ def test_glove_coupling_pulls_dip_towards_two_thirds_of_pip(glove_calibrated):
     for model in (result.model, coupled):
         track, _ = track_recording(model, data)
         assert _marker_rms(model, track, data.markers).max() <= 0.008
-        angles = np.array([model.joint_values(q) for q in track.q])
-        pip = angles[:, [model.joint_names.index(f"{f}_pip") for f in FINGERS]]
-        dip = angles[:, [model.joint_names.index(f"{f}_dip") for f in FINGERS]]
-        gaps.append(np.mean(np.abs(dip - 0.667 * pip)))
+        gaps.append(_coupling_gap(model, track.q))
     assert gaps[1] < gaps[0]
