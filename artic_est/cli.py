@@ -256,7 +256,7 @@ def print_track_summary(model: MarkerModel, track, errors: np.ndarray | None) ->
 def run_track(args: argparse.Namespace) -> int:
     import os
 
-    from .angles_io import write_angles
+    from .io import write_angles
     from .sources.files import check_scale, read_markers
     from .sources.sim import read_truth, simulate, truth_path
     from .tracking import track_recording, tracking_errors, tune_jerk_psd
@@ -411,7 +411,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     """track --source udp://...: filter datagrams until SIGINT / SIGTERM / --seconds / idle, then write."""
     import threading
 
-    from .angles_io import write_angles
+    from .io import write_angles
     from .ekf import JerkEKF
     from .sources.udp import UdpPublisher, UdpSource
     from .tracking import filter_source
@@ -450,7 +450,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
 def finish_track(args: argparse.Namespace, model: MarkerModel, track, data, truth, viewers: Viewers) -> None:
     """After tracking: the figure (--plot) and the replay at real speed (--replay)."""
     if args.plot:
-        from .angles_io import angle_columns
+        from .io import angle_columns
         from .plots import AnglesTable, plot_angles
 
         if truth is not None and tuple(truth.joints) != tuple(model.joint_names):

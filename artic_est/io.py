@@ -1,26 +1,106 @@
-"""Results out.
+"""Results out (DESIGN.md "Results out").
 
-Calibrated YAML (`write_calibrated_yaml`): the input config schema, `urdf:` relative to the new
-file, every calibrated value as the initial value, every std the posterior std, and a
-`calibration:` block; `MarkerModel.from_yaml` (`--config`) loads it like any model.
+Angles CSV / NPZ of a Track (`write_angles`): time, per tracked joint `<joint>` and `<joint>_std`,
+the floating base's pose and stds, `nis`, `markers_used`. Calibrated YAML
+(`write_calibrated_yaml`): the input config schema, `urdf:` relative to the new file, every
+calibrated value as the initial value, every std the posterior std, and a `calibration:` block;
+`MarkerModel.from_yaml` (`--config`) loads it like any model. Every file is written to a temporary
+name and moved into place: a failure leaves no partial file.
 """
 
 from __future__ import annotations
 
-import contextlib
+import csv
 import math
 import os
-import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import yaml
 
 from .config import ModelConfig, parse_config
-from .errors import ArticError
+from .errors import ArticError, TrackingError
+from .model import MarkerModel
+from .sources.base import atomic_output
+from .tracking import Track
 
 if TYPE_CHECKING:  # the core never imports this module; only its type is named here
     from .calibration import CalibrationResult
+
+# angles CSV / NPZ ---------------------------------------------------------------------------------
+
+BASE_POSE_COLUMNS = ("base_x", "base_y", "base_z", "base_qx", "base_qy", "base_qz", "base_qw")
+BASE_STD_COLUMNS = ("base_x_std", "base_y_std", "base_z_std", "base_rx_std", "base_ry_std", "base_rz_std")
+
+
+def angle_columns(model: MarkerModel, track: Track, degrees: bool = False) -> dict[str, np.ndarray]:
+    """The CSV's columns in order: time, <joint>, <joint>_std per joint, the base, nis, markers_used.
+
+    Angles in [rad] (or [deg] with degrees), prismatic joints and base position in [m].
+    """
+    columns: dict[str, np.ndarray] = {"time": track.time}
+    pm = model.pin_model
+    values = np.array([model.joint_values(q) for q in track.q]).reshape(len(track), -1)
+    for n, name in enumerate(model.joint_names):
+        joint = pm.joints[pm.getJointId(name)]
+        angular = model.config.urdf_info.joints[name].type != "prismatic"
+        scale = np.degrees(1.0) if (degrees and angular) else 1.0
+        columns[name] = values[:, n] * scale
+        columns[f"{name}_std"] = track.q_std[:, joint.idx_v] * scale
+    if model.floating:
+        for i, name in enumerate(BASE_POSE_COLUMNS):
+            columns[name] = track.q[:, i]
+        for i, name in enumerate(BASE_STD_COLUMNS):
+            columns[name] = track.q_std[:, i] * (np.degrees(1.0) if degrees and i >= 3 else 1.0)
+    columns["nis"] = track.nis
+    columns["markers_used"] = track.used.sum(axis=1)
+    return columns
+
+
+def write_angles_csv(path: str | os.PathLike, model: MarkerModel, track: Track, degrees: bool = False) -> None:
+    """Angles CSV, one row per track row; a first line '# units: deg' when in degrees. Atomic."""
+    columns = angle_columns(model, track, degrees)
+    with atomic_output(path) as tmp, open(tmp, "w", newline="") as handle:
+        if degrees:
+            handle.write("# units: deg\n")
+        writer = csv.writer(handle)
+        writer.writerow(columns)
+        for row in zip(*columns.values()):
+            writer.writerow([int(v) if isinstance(v, (np.integer,)) else f"{v:.9g}" for v in row])
+
+
+def write_angles_npz(path: str | os.PathLike, model: MarkerModel, track: Track, degrees: bool = False) -> None:
+    """The CSV's columns plus q, qd, qdd, q_std, used/gated masks and the names, as NPZ. Atomic."""
+    columns = angle_columns(model, track, degrees)
+    with atomic_output(path) as tmp:
+        np.savez(
+            tmp,
+            **columns,
+            q=track.q,
+            qd=track.qd,
+            qdd=track.qdd,
+            q_std=track.q_std,
+            dof=track.dof,
+            used=track.used,
+            gated=track.gated,
+            joints=np.array(model.joint_names),
+            tangent_names=np.array(model.tangent_names),
+            markers=np.array(model.marker_names),
+            units=np.array("deg" if degrees else "rad"),
+        )
+
+
+def write_angles(path: str | os.PathLike, model: MarkerModel, track: Track, degrees: bool = False) -> None:
+    """Write a Track as .csv or .npz, by extension."""
+    ext = os.path.splitext(str(path))[1].lower()
+    if ext == ".npz":
+        write_angles_npz(path, model, track, degrees)
+    elif ext == ".csv":
+        write_angles_csv(path, model, track, degrees)
+    else:
+        raise TrackingError(f"{path}: unknown angles format '{ext}'; write .csv or .npz")
+
 
 # calibrated YAML --------------------------------------------------------------------------------
 
@@ -155,21 +235,11 @@ def write_calibrated_yaml(path: str | os.PathLike, result: "CalibrationResult", 
         ArticError: the folder does not exist or the file cannot be written.
     """
     target = Path(path)
-    folder = check_output_path(target)
+    check_output_path(target)
     data = calibrated_config_dict(result, target, config)
     header = f"# calibrated by artic-est from {len(result.frames)} frames; load with --config\n"
     text = header + yaml.dump(data, Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=120)
     parse_config(yaml.safe_load(text), target.resolve())  # never write a file that would not load back
-    handle, temporary = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(temporary, target)
-    except OSError as error:
-        raise ArticError(f"{target}: cannot write ({error.strerror or error})") from None
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.remove(temporary)
+    with atomic_output(target) as temporary, open(temporary, "w", encoding="utf-8") as handle:
+        handle.write(text)
 
-
-__all__ = ["calibrated_config_dict", "check_output_path", "write_calibrated_yaml"]

@@ -4,7 +4,7 @@
   known; then (with a truth) the absolute error per joint over time (the paper's Fig. 4), and the
   covariance norm sqrt(Σ σ_j²) over the joints with the markers used (Fig. 7). Angles in degrees,
   prismatic joints in mm. Input: an angles table (`read_angles` of an angles CSV / NPZ, or
-  `angles_io.angle_columns` of a Track).
+  `io.angle_columns` of a Track).
 * `plot_calibration`: the parameters of a calibrated YAML with their posterior stds as error bars
   (±1σ): base pose, segment lengths, marker offsets, and the per-marker RMS residual (Fig. 3).
 
@@ -57,7 +57,7 @@ class AnglesTable:
 
     @classmethod
     def from_columns(cls, columns: dict[str, npt.ArrayLike], degrees: bool, source: str = "angles") -> "AnglesTable":
-        """From `angles_io.angle_columns`-style columns: time, <joint>, <joint>_std, ..., nis, markers_used."""
+        """From `io.angle_columns`-style columns: time, <joint>, <joint>_std, ..., nis, markers_used."""
         if "time" not in columns:
             raise ArticError(f"{source}: no 'time' column; an angles file starts with time")
         joints = tuple(

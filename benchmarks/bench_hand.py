@@ -46,7 +46,7 @@ from artic_est.model import MarkerModel
 from artic_est.sources import read_markers
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
-from artic_est.tracking import track_recording
+from artic_est.tracking import track_recording, tune_jerk_psd
 
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "plugins" / "hand"
@@ -167,7 +167,9 @@ def bench_real(config: str, frames: int, loo_smooth: bool) -> dict:
     start = time.perf_counter()
     calib = calibrate(model0, data.markers, frames=frames)
     calib_s = time.perf_counter() - start
-    model = calib.model  # keeps the config's couplings: the filter applies them
+    start = time.perf_counter()
+    model, jerk_scale = tune_jerk_psd(calib.model, data.head(20.0))  # as `artic-est track` does; keeps the couplings
+    tune_s = time.perf_counter() - start
     start = time.perf_counter()
     filtered, _ = track_recording(model, data)
     filter_s = time.perf_counter() - start
@@ -182,6 +184,8 @@ def bench_real(config: str, frames: int, loo_smooth: bool) -> dict:
         "calibration_frames": frames,
         "read_s": read_s,
         "calibrate_s": calib_s,
+        "tune_s": tune_s,
+        "jerk_scale": jerk_scale,
         "filter_s": filter_s,
         "filter_us_per_frame": filtered.us_per_frame,
         "filter_and_smoother_s": smooth_s,
@@ -221,7 +225,7 @@ def print_real(r: dict) -> None:
     print(
         table(
             ["step", "wall time s"],
-            [["read TSV", r["read_s"]], ["calibrate", r["calibrate_s"]], ["filter", r["filter_s"]],
+            [["read TSV", r["read_s"]], ["calibrate", r["calibrate_s"]], ["tune jerk_psd", r["tune_s"]], ["filter", r["filter_s"]],
              ["filter + smoother", r["filter_and_smoother_s"]], ["leave-one-out (all markers)", r["leave_one_out_s"]]],
         )
     )
