@@ -239,6 +239,17 @@ def _mahalanobis3(s: np.ndarray, r: np.ndarray) -> float:
     return y0 * y0 + y1 * y1 + y2 * y2
 
 
+@_jit
+def _hand_out(cov: np.ndarray, va: np.ndarray, dx: np.ndarray, dq: np.ndarray, q_std: np.ndarray) -> None:
+    """Split a correction dx (3 nv,): its q part into dq (applied with pin.integrate), the rest added to va; q_std from P."""
+    nv = dq.shape[0]
+    for k in range(nv):
+        dq[k] = dx[k]
+        q_std[k] = np.sqrt(cov[k, k])
+    for k in range(2 * nv):
+        va[k] += dx[nv + k]
+
+
 BLAS_MIN_NV = 10  # from this many tangent coordinates up, BLAS products beat explicit loops
 
 
@@ -294,9 +305,7 @@ def _update_blas(
             keep[a] = True
     n_used = int(keep.sum())
     if n_used == 0:
-        dq[:] = 0.0
-        for k in range(nv):
-            q_std[k] = np.sqrt(cov[k, k])
+        _hand_out(cov, va, np.zeros(cov.shape[0]), dq, q_std)
         return 0.0, 0, n_gated, 0.0
     n_c = coupling.shape[0]
     rows = 3 * n_used + n_c
@@ -340,11 +349,7 @@ def _update_blas(
             value = 0.5 * (cov[r, c] + cov[c, r])
             cov[r, c] = value
             cov[c, r] = value
-    for k in range(nv):
-        dq[k] = dx[k]
-        q_std[k] = np.sqrt(cov[k, k])
-    for k in range(2 * nv):
-        va[k] += dx[nv + k]
+    _hand_out(cov, va, dx, dq, q_std)
     return nis, n_used, n_gated, logdet
 
 
@@ -445,9 +450,7 @@ def gated_update(
         for r in range(3):
             rr += residual[i, r] * residual[i, r] * w
     if n_used == 0:
-        dq[:] = 0.0
-        for k in range(nv):
-            q_std[k] = np.sqrt(cov[k, k])
+        _hand_out(cov, va, np.zeros(cov.shape[0]), dq, q_std)
         return 0.0, 0, n_gated, 0.0
     for j in range(coupling.shape[0]):
         w = 1.0 / coupling_variance[j]
@@ -504,11 +507,7 @@ def gated_update(
             value = 0.5 * (cov[r, c] + cov[c, r]) - acc
             cov[r, c] = value
             cov[c, r] = value
-    for k in range(nv):
-        dq[k] = dx[k]
-        q_std[k] = np.sqrt(cov[k, k])
-    for k in range(2 * nv):
-        va[k] += dx[nv + k]
+    _hand_out(cov, va, dx, dq, q_std)
     return nis, n_used, n_gated, logdet
 
 
