@@ -250,7 +250,7 @@ def _hand_out(cov: np.ndarray, va: np.ndarray, dx: np.ndarray, dq: np.ndarray, q
         va[k] += dx[nv + k]
 
 
-BLAS_MIN_NV = 10  # from this many tangent coordinates up, BLAS products beat explicit loops
+BLAS_MIN_NV = 14  # from this many tangent coordinates up, BLAS products beat explicit loops (measured: loops win at 12, BLAS at 16)
 
 
 @_jit

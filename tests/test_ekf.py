@@ -77,7 +77,7 @@ def test_two_short_predictions_compose_into_one_long_one():
     assert_close(split, cov, atol=1e-12, rtol=1e-9)
 
 
-@pytest.mark.parametrize("nv", [4, 12], ids=["loops", "blas"])
+@pytest.mark.parametrize("nv", [4, 16], ids=["loops", "blas"])
 def test_update_kernel_equals_joseph_form_kalman_update(nv):
     """The information-form update on the q block equals the textbook EKF update with full S."""
     rng = np.random.default_rng(2)
