@@ -596,6 +596,10 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: run a sub-command; an ArticError becomes one line on stderr and exit code 2."""
     args = build_parser().parse_args(argv)
+    from .kernels import compiled
+
+    if args.command in ("track", "calibrate", "simulate") and not compiled():
+        print("compiling the filter's kernels with numba (first run only, about 20 s)", file=sys.stderr, flush=True)
     try:
         return COMMANDS[args.command][2](args)
     except ArticError as exc:

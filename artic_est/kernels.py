@@ -2,10 +2,20 @@
 
 from __future__ import annotations
 
+import os
+
 import numba
 import numpy as np
 
 _jit = numba.njit(cache=True, fastmath=False, nogil=True)
+
+
+def compiled() -> bool:
+    """True when numba's on-disk cache of these kernels exists (False: the first use compiles, ~20 s)."""
+    try:
+        return os.path.exists(gated_update._cache._cache_file._index_path)
+    except AttributeError:  # another numba's cache layout: say nothing
+        return True
 
 
 @_jit
