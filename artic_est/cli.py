@@ -225,7 +225,7 @@ def progress_bar(label: str) -> Callable[[int, int], None]:
     """A one-line progress display on stderr."""
 
     def show(done: int, total: int) -> None:
-        if total >= 5000:
+        if total >= 5000 and sys.stderr.isatty():
             end = "\n" if done >= total else ""
             print(f"\r{label} {done}/{total} frames ({100 * done / total:3.0f} %)", end=end, file=sys.stderr, flush=True)
 
