@@ -71,7 +71,7 @@ def write_angles_csv(path: str | os.PathLike, model: MarkerModel, track: Track, 
 
 
 def write_angles_npz(path: str | os.PathLike, model: MarkerModel, track: Track, degrees: bool = False) -> None:
-    """The CSV's columns plus q, qd, qdd, q_std, used/gated masks and the names, as NPZ. Atomic."""
+    """The CSV's columns plus q, qd, qdd, q_std, the q covariance q_cov (K, nv, nv), used/gated masks and the names, as NPZ."""
     columns = angle_columns(model, track, degrees)
     with atomic_output(path) as tmp:
         np.savez(
@@ -81,6 +81,7 @@ def write_angles_npz(path: str | os.PathLike, model: MarkerModel, track: Track, 
             qd=track.qd,
             qdd=track.qdd,
             q_std=track.q_std,
+            q_cov=track.q_cov,
             dof=track.dof,
             used=track.used,
             gated=track.gated,

@@ -31,6 +31,7 @@ class Track:
         nis: (K,) normalised innovation squared (0 where no update).
         dof: (K,) its degrees of freedom.
         used, gated: (K, M) markers used / rejected by the gate.
+        q_cov: (K, nv, nv) covariance of q (tangent space).
         us_per_frame: Mean filter time per marker frame [µs] (predictions and update).
     """
 
@@ -43,14 +44,15 @@ class Track:
     dof: npt.NDArray[np.int64]
     used: npt.NDArray[np.bool_]
     gated: npt.NDArray[np.bool_]
+    q_cov: Array
     us_per_frame: float = float("nan")
 
     def __len__(self) -> int:
         return len(self.time)
 
     @classmethod
-    def from_estimates(cls, estimates: Sequence[Estimate], us_per_frame: float = float("nan")) -> "Track":
-        """Stack a list of filter Estimates."""
+    def from_estimates(cls, estimates: Sequence[Estimate], q_cov: Sequence[Array], us_per_frame: float = float("nan")) -> "Track":
+        """Stack filter Estimates and the q covariance (nv, nv) at each."""
         if not estimates:
             raise TrackingError("no estimates: the recording has no frame")
         return cls(
@@ -63,8 +65,25 @@ class Track:
             dof=np.array([e.dof for e in estimates]),
             used=np.array([e.used for e in estimates]),
             gated=np.array([e.gated for e in estimates]),
+            q_cov=np.array(q_cov),
             us_per_frame=us_per_frame,
         )
+
+
+class _Rows:
+    """Estimates as they come, with the filter's q covariance at each (read off the hot path)."""
+
+    def __init__(self, ekf: JerkEKF) -> None:
+        self.ekf, self.estimates, self.covariances = ekf, [], []
+
+    def add(self, estimate: Estimate) -> Estimate:
+        nv = self.ekf.nv
+        self.estimates.append(estimate)
+        self.covariances.append(self.ekf.cov[:nv, :nv].copy() if self.ekf.initialized else np.diag(estimate.q_std**2))
+        return estimate
+
+    def track(self, us_per_frame: float) -> Track:
+        return Track.from_estimates(self.estimates, self.covariances, us_per_frame)
 
 
 def output_times(times: Array, output_hz: float) -> Array:
@@ -96,22 +115,21 @@ def filter_recording(
         raise TrackingError("the recording has no frame")
     ekf = JerkEKF(model, record=record, **ekf_options)
     grid = None if output_hz is None else output_times(data.times, output_hz)
-    estimates: list[Estimate] = []
+    rows = _Rows(ekf)
     g = 0
     start = wallclock.perf_counter()
     for k, (t, frame) in enumerate(data):
         if grid is not None:
             while g < len(grid) and grid[g] < t:
                 if ekf.initialized:
-                    estimates.append(ekf.predict(grid[g]))
+                    rows.add(ekf.predict(grid[g]))
                 g += 1
             estimate = ekf.step(t, frame)
             if g < len(grid) and grid[g] == t:
-                estimates.append(estimate)
+                rows.add(estimate)
                 g += 1
         else:
-            estimate = ekf.step(t, frame)
-            estimates.append(estimate)
+            estimate = rows.add(ekf.step(t, frame))
         if on_estimate is not None:
             on_estimate(estimate, frame)
         if progress is not None and k % 1000 == 0:
@@ -119,7 +137,7 @@ def filter_recording(
     elapsed = wallclock.perf_counter() - start
     if progress is not None:
         progress(len(data), len(data))
-    return Track.from_estimates(estimates, 1e6 * elapsed / len(data)), ekf
+    return rows.track(1e6 * elapsed / len(data)), ekf
 
 
 def filter_source(
@@ -134,19 +152,19 @@ def filter_source(
     display); pass your own `ekf` to read its covariance there. Raises TrackingError if no frame came.
     """
     ekf = JerkEKF(model) if ekf is None else ekf
-    estimates: list[Estimate] = []
+    rows = _Rows(ekf)
     clock = wallclock.perf_counter
     elapsed = 0.0  # in the filter and on_estimate, not waiting for frames
     for t, frame in source:
         start = clock()
         estimate = ekf.step(t, frame)
-        estimates.append(estimate)
         if on_estimate is not None:
             on_estimate(estimate, frame)
         elapsed += clock() - start
-    if not estimates:
+        rows.add(estimate)
+    if not rows.estimates:
         raise TrackingError("no marker frame arrived; check the sender's address and that it is running")
-    return Track.from_estimates(estimates, 1e6 * elapsed / len(estimates)), ekf
+    return rows.track(1e6 * elapsed / len(rows.estimates)), ekf
 
 
 def smoothed_track(model: MarkerModel, smoothed: Smoothed, filtered: Track, output_hz: float | None = None) -> Track:
@@ -156,7 +174,7 @@ def smoothed_track(model: MarkerModel, smoothed: Smoothed, filtered: Track, outp
     if output_hz is not None:
         grid = output_times(time, output_hz)
         index = np.clip(np.searchsorted(time, grid, side="right") - 1, 0, len(time) - 1)
-        rows_q, rows_va, rows_std = [], [], []
+        rows_q, rows_va, rows_std, rows_cov = [], [], [], []
         cap = max_variances(model)
         for t, k in zip(grid, index):
             state, p, std = va[k].copy(), cov[k].copy(), np.empty(nv)
@@ -164,15 +182,16 @@ def smoothed_track(model: MarkerModel, smoothed: Smoothed, filtered: Track, outp
             rows_q.append(model.integrate(q[k], dq))
             rows_va.append(state)
             rows_std.append(std)
-        time, q, va, q_std = grid, np.array(rows_q), np.array(rows_va), np.array(rows_std)
+            rows_cov.append(p[:nv, :nv])
+        time, q, va, q_std, q_cov = grid, np.array(rows_q), np.array(rows_va), np.array(rows_std), np.array(rows_cov)
         used = np.zeros((len(grid), model.n_markers), bool)
         gated = used.copy()
         nis, dof = np.zeros(len(grid)), np.zeros(len(grid), dtype=np.int64)
     else:
-        q_std = smoothed.q_std
+        q_std, q_cov = smoothed.q_std, cov[:, :nv, :nv]
         rows = np.searchsorted(filtered.time, time)
         used, gated, nis, dof = filtered.used[rows], filtered.gated[rows], filtered.nis[rows], filtered.dof[rows]
-    return Track(time, q, va[:, :nv], va[:, nv:], q_std, nis, dof, used, gated, filtered.us_per_frame)
+    return Track(time, q, va[:, :nv], va[:, nv:], q_std, nis, dof, used, gated, q_cov, filtered.us_per_frame)
 
 
 def track_recording(

@@ -66,6 +66,9 @@ def test_floating_base_columns_and_npz(tmp_path):
     assert result["q"].shape == (200, model.nq) and result["q_std"].shape == (200, model.nv)
     assert np.allclose(np.linalg.norm(np.c_[result["base_qx"], result["base_qy"], result["base_qz"], result["base_qw"]], axis=1), 1.0)
     assert {"base_x_std", "base_rz_std", "nis", "markers_used"} <= set(result.files)
+    q_cov = result["q_cov"]
+    assert q_cov.shape == (200, model.nv, model.nv)
+    assert np.allclose(np.sqrt(np.einsum("kii->ki", q_cov[1:])), result["q_std"][1:])
 
 
 @pytest.mark.parametrize(
