@@ -22,7 +22,7 @@ import time
 import numba
 import numpy as np
 import scenes
-from timing import Stats, command_line, compare, measure, save, table
+from timing import Replay, Stats, command_line, compare, measure, save, table
 
 import artic_est.ekf as ekf_module
 from artic_est.ekf import JerkEKF
@@ -31,30 +31,6 @@ from artic_est.smoother import rts_smooth
 from artic_est.sources.sim import simulate
 from artic_est.tracking import filter_recording, smoothed_track, track_recording, tracking_errors
 
-PREDICT_S = 1e-3  # the 1 kHz prediction step
-
-
-class Replay:
-    """Replays a simulated recording through a filter as the paper's cycle, frame after frame.
-
-    A frame cycle is `filt.predict(t0 + 1 ms)`, `filt.predict(t0 + 2 ms)`, `filt.step(t1, frame)`.
-    Time keeps running when the recording wraps around (the frames repeat, shifted in time).
-    """
-
-    def __init__(self, filt, times: np.ndarray, markers: np.ndarray) -> None:
-        self.filt, self.markers = filt, markers
-        self.period = times[1] - times[0]
-        self.k = 0
-        self.t = 0.0
-        filt.step(0.0, markers[0])
-
-    def cycle(self) -> None:
-        t0 = self.t
-        self.k += 1
-        self.t = self.k * self.period
-        self.filt.predict(t0 + PREDICT_S)
-        self.filt.predict(t0 + 2 * PREDICT_S)
-        self.filt.step(self.t, self.markers[self.k % len(self.markers)])
 
 
 class NumpyEKF:

@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from timing import Stats, command_line, environment, measure, table
+from timing import Replay, Stats, command_line, environment, measure, table
 
 from artic_est.calibration import calibrate
 from artic_est.config import MarkerConfig
@@ -51,7 +51,6 @@ from artic_est.tracking import track_recording, tune_jerk_psd
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "plugins" / "hand"
 REAL = ROOT.parent / "shared" / "data" / "real" / "qualisys_glove_grasp.tsv"
-PREDICT_S = 1e-3  # the 1 kHz prediction step
 EXTRA_MARKERS = (  # 12 more markers for the 30-marker set: link, offset in that link [m]
     [(f"{f}_proximal_b", f"{f}_proximal", (0.75, -0.004, 0.008)) for f in ("index", "middle", "ring", "little")]
     + [(f"{f}_intermediate_b", f"{f}_intermediate", (0.8, 0.004, 0.007)) for f in ("index", "middle", "ring", "little")]
@@ -82,29 +81,11 @@ def hand_30_markers() -> MarkerModel:
 # (a) the 480 Hz cycle --------------------------------------------------------------------------
 
 
-class Replay:
-    """Simulated frames through a filter as the paper's cycle: predict +1 ms, predict +2 ms, step at the frame."""
-
-    def __init__(self, model: MarkerModel, seconds: float = 10.0) -> None:
-        data, _ = simulate(model, seconds=seconds, rate=480.0, noise=0.003, occlusion=0.1, seed=0)
-        self.filt = JerkEKF(model)
-        self.markers, self.period = data.markers, 1.0 / 480.0
-        self.k, self.t = 0, 0.0
-        self.filt.step(0.0, self.markers[0])
-
-    def cycle(self) -> None:
-        t0 = self.t
-        self.k += 1
-        self.t = self.k * self.period
-        self.filt.predict(t0 + PREDICT_S)
-        self.filt.predict(t0 + 2 * PREDICT_S)
-        self.filt.step(self.t, self.markers[self.k % len(self.markers)])
-
-
 def bench_cycle(calls: int, runs: int) -> dict[str, Stats]:
     out = {}
     for name, model in (("dense 18 markers", dense_hand()), ("30 markers", hand_30_markers())):
-        replay = Replay(model)
+        data, _ = simulate(model, seconds=10.0, rate=480.0, noise=0.003, occlusion=0.1, seed=0)
+        replay = Replay(JerkEKF(model), data.times, data.markers)
         out[f"cycle {name}"] = measure(replay.cycle, calls=calls, runs=runs)
     return out
 

@@ -123,3 +123,29 @@ def compare(path_a: str, path_b: str) -> str:
             rows.append([name, ma, mb, mb / ma, pa, pb, pb / pa])
     headers = ["case", "median a µs", "median b µs", "b/a", "p99 a µs", "p99 b µs", "b/a"]
     return f"a = {path_a}, b = {path_b}\n\n" + table(headers, rows)
+
+
+PREDICT_S = 1e-3  # the 1 kHz prediction step
+
+
+class Replay:
+    """Replays a simulated recording through a filter as the paper's cycle, frame after frame.
+
+    A frame cycle is `filt.predict(t0 + 1 ms)`, `filt.predict(t0 + 2 ms)`, `filt.step(t1, frame)`.
+    Time keeps running when the recording wraps around (the frames repeat, shifted in time).
+    """
+
+    def __init__(self, filt, times: np.ndarray, markers: np.ndarray) -> None:
+        self.filt, self.markers = filt, markers
+        self.period = times[1] - times[0]
+        self.k = 0
+        self.t = 0.0
+        filt.step(0.0, markers[0])
+
+    def cycle(self) -> None:
+        t0 = self.t
+        self.k += 1
+        self.t = self.k * self.period
+        self.filt.predict(t0 + PREDICT_S)
+        self.filt.predict(t0 + 2 * PREDICT_S)
+        self.filt.step(self.t, self.markers[self.k % len(self.markers)])
