@@ -59,6 +59,7 @@ from scipy.optimize import least_squares
 
 from .errors import CalibrationError
 from .identifiability import Direction, prior_decided_directions
+from .ik import align_base, solve_ik
 from .model import MarkerModel
 from .poses import (
     DEFAULT_FRAMES,
@@ -675,7 +676,7 @@ def calibrate(
     if robust_scale_m is not None and not robust_scale_m > 0:
         raise CalibrationError(f"robust_scale_m: {robust_scale_m!r} is not a positive length in m; give e.g. 0.01")
     markers = _check_markers(model, markers)
-    work = model.with_params(model.p)  # a private copy: calibrating never changes the caller's model
+    work, base_warning = _base_prior_from_data(model, markers)  # a private copy: the caller's model never changes
     free = np.flatnonzero(work.params.std > 0)
     indices, seeds = _frame_indices(work, markers, frames, progress)
     problem = _Problem(work, markers[indices], seeds, free)
@@ -699,7 +700,7 @@ def calibrate(
         early_refit = False
     x, used, converged = _solve(problem, robust, scale_m, progress, max_iterations - iterations, x, early_refit)
     iterations += used
-    warnings: list[str] = []
+    warnings: list[str] = [base_warning] if base_warning else []
     if not converged:
         warnings.append(
             f"the solver stopped after {max_iterations} evaluations before converging"
@@ -760,11 +761,11 @@ def calibrate(
     weights[problem.frame_of, problem.marker_of] = problem.weights
 
     return CalibrationResult(
-        model=calibrated_model(model, p_hat, covariance),
+        model=calibrated_model(work, p_hat, covariance),
         params=p_hat,
         std=std,
-        initial=model.p.copy(),
-        prior=model.params.values.copy(),
+        initial=work.p.copy(),
+        prior=work.params.values.copy(),
         covariance=covariance,
         information=information,
         at_bound=at_bound,
@@ -784,6 +785,58 @@ def calibrate(
         robust=robust,
         iterations=iterations,
     )
+
+
+# where the data put a fixed base -----------------------------------------------------------------
+
+_BASE_PRIOR_SIGMAS = 3.0  # a prior further than this many stds from the data's base pose is re-centred
+_BASE_ALIGN_FRAMES = 8
+_BASE_ALIGN_STARTS = 6
+
+
+def _base_prior_from_data(model: MarkerModel, markers: Array) -> tuple[MarkerModel, str | None]:
+    """A copy of the model; for a fixed base whose prior lies far from where the markers put it, re-centred there.
+
+    Recordings come in the capture system's frame, rarely the URDF's. The model is solved as if its
+    base were floating (IK from rigidly aligned starts, the best of several joint starts) on a few
+    frames; the root pose that fits best is compared with `base.prior`. Beyond
+    `_BASE_PRIOR_SIGMAS` stds the prior cannot be meant: its mean moves there (stds kept), with a warning.
+    """
+    prm = model.params
+    if model.floating or prm.base.stop == prm.base.start:
+        return model.with_params(model.p), None
+    visible = ~np.isnan(markers).any(axis=2)
+    candidates = np.flatnonzero(visible.sum(axis=1) >= 3)
+    if candidates.size == 0:
+        return model.with_params(model.p), None
+    config = model.config
+    floating = MarkerModel(replace(config, base=replace(config.base, mode="floating")), model.p[prm.base.stop :])
+    rng = np.random.default_rng(0)
+    best_rms, best_root = np.inf, None
+    for k in candidates[np.linspace(0, candidates.size - 1, min(_BASE_ALIGN_FRAMES, candidates.size)).astype(int)]:
+        starts = [floating.neutral()] + [floating.random_configuration(rng, margin=0.1) for _ in range(_BASE_ALIGN_STARTS - 1)]
+        for q0 in starts:
+            fit = solve_ik(floating, markers[k], q0=align_base(floating, markers[k], q0))
+            if fit.rms_m < best_rms:
+                best_rms, best_root = fit.rms_m, pin.XYZQUATToSE3(fit.q[:7])
+    prior = config.base.prior
+    prior_rot = pin.rpy.rpyToMatrix(np.array(prior.rpy))
+    offset = np.abs(best_root.translation - np.array(prior.xyz)) / np.maximum(prior.std_xyz, 1e-12)
+    turn = np.abs(pin.log3(prior_rot.T @ best_root.rotation)) / np.maximum(prior.std_rot, 1e-12)
+    sigmas = max(offset.max(), turn.max())
+    if sigmas <= _BASE_PRIOR_SIGMAS:
+        return model.with_params(model.p), None
+    xyz = tuple(float(v) for v in best_root.translation)
+    rpy = tuple(float(v) for v in pin.rpy.matrixToRpy(best_root.rotation))
+    values = model.p.copy()
+    values[0:3], values[3:6] = xyz, 0.0
+    moved = model.with_params(values, base=replace(config.base, prior=replace(prior, xyz=xyz, rpy=rpy)))
+    warning = (
+        f"base.prior: the markers put the base at xyz {np.round(xyz, 3).tolist()} m, rpy {np.round(rpy, 3).tolist()} rad, "
+        f"{sigmas:.0f} stds from the prior: the prior is centred there (its stds kept); "
+        "write the capture frame's base pose in base.prior to silence this"
+    )
+    return moved, warning
 
 
 # diagnostics and the calibrated model -----------------------------------------------------------

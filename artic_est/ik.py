@@ -33,6 +33,15 @@ class IKResult:
     n_visible: int
 
 
+def rigid_alignment(model_points: Array, data_points: Array) -> pin.SE3:
+    """The world motion that best superposes model_points (N, 3) onto data_points (N, 3) [m] (Kabsch)."""
+    mc, dc = model_points.mean(0), data_points.mean(0)
+    u, _, vt = np.linalg.svd((data_points - dc).T @ (model_points - mc))
+    d = np.sign(np.linalg.det(u @ vt))
+    rot = u @ np.diag([1.0, 1.0, d]) @ vt
+    return pin.SE3(rot, dc - rot @ mc)
+
+
 def align_base(model: MarkerModel, frame: Array, q: Array) -> Array:
     """For a floating base: q with its root pose moved to best superpose the markers (Kabsch).
 
@@ -41,16 +50,9 @@ def align_base(model: MarkerModel, frame: Array, q: Array) -> Array:
     visible = ~np.isnan(frame[:, 0])
     if not model.floating or visible.sum() < 3:
         return q
-    model_points = model.positions(q)[visible]
-    data_points = frame[visible]
-    mc, dc = model_points.mean(0), data_points.mean(0)
-    u, _, vt = np.linalg.svd((data_points - dc).T @ (model_points - mc))
-    d = np.sign(np.linalg.det(u @ vt))
-    rot = u @ np.diag([1.0, 1.0, d]) @ vt  # world rotation taking the model points onto the data
-    root = pin.XYZQUATToSE3(q[:7])
-    new_root = pin.SE3(rot @ root.rotation, rot @ (root.translation - mc) + dc)
+    motion = rigid_alignment(model.positions(q)[visible], frame[visible])
     out = q.copy()
-    out[:7] = pin.SE3ToXYZQUAT(new_root)
+    out[:7] = pin.SE3ToXYZQUAT(motion * pin.XYZQUATToSE3(q[:7]))
     return out
 
 

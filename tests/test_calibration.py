@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pinocchio as pin
 import pytest
 import yaml
 
@@ -16,7 +17,7 @@ from artic_est.errors import CalibrationError
 from artic_est.io import write_calibrated_yaml
 from artic_est.model import MarkerModel
 from artic_est.poses import Couplings, farthest_point_sampling, seed_poses
-from artic_est.sources import MarkerData, write_markers
+from artic_est.sources import MarkerData, simulate, write_markers
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, ROOT, assert_close
 
@@ -495,3 +496,20 @@ def test_cli_bad_input_leaves_no_file(finger, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.strip().splitlines()[-1].startswith("error: markers: 1 usable frame(s)")
     assert not out.exists()
+
+
+def test_a_recording_in_the_capture_frame_recentres_the_base_prior():
+    """Real recordings come in the lab's frame: a base prior at the URDF origin cannot be meant."""
+    finger = MarkerModel.from_plugin("index_finger")
+    data, _ = simulate(finger, seconds=4.0, rate=120.0, occlusion=0.1, seed=3)
+    lab_rot = pin.rpy.rpyToMatrix(np.array([0.3, -0.5, 1.6]))
+    lab_pos = np.array([0.8, -0.4, 1.1])
+    result = calibrate(finger, data.markers @ lab_rot.T + lab_pos)
+    assert any(w.startswith("base.prior: the markers put the base") for w in result.warnings)
+    base = result.model.base_pose()
+    assert np.linalg.norm(base.translation - lab_pos) < 0.02
+    turn = np.abs(pin.log3(lab_rot.T @ base.rotation))  # local rotation error; about z the prior decides (abduction)
+    assert np.all(turn < 3 * result.std[3:6]) and np.degrees(np.linalg.norm(turn)) < 30.0
+    assert np.all(result.rms_m < 0.008)
+    plain = calibrate(finger, data.markers)
+    assert not any(w.startswith("base.prior") for w in plain.warnings)
