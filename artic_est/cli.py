@@ -238,6 +238,10 @@ def print_track_summary(model: MarkerModel, track, errors: np.ndarray | None) ->
     gated = int(track.gated.sum())
     print(f"{len(track)} rows, {track.us_per_frame:.1f} µs per marker frame (filter), "
           f"{used.mean():.1f} of {model.n_markers} markers used on average, {gated} marker samples gated")
+    if gated > 0.2 * max(int(track.used.sum()) + gated, 1):
+        print(f"warning: {gated} of {int(track.used.sum()) + gated} visible marker samples were gated: the model does not fit "
+              "this recording well; calibrate it first (artic-est calibrate ... --out calib.yaml, then --config calib.yaml)",
+              file=sys.stderr)
     if errors is None:
         return
     settled = slice(min(len(track) // 10, 480), None)  # skip the first second of convergence
