@@ -230,7 +230,9 @@ class MarkerModel:
         if contiguous and translation_offset == 72 and first.flags["F_CONTIGUOUS"]:
             view = np.lib.stride_tricks.as_strided(first.reshape(-1, order="F"), shape=(len(placements), 12), strides=(96, 8))
             self._placement_refs = placements  # keep the SE3 references alive with the view
+            self._placements_copied = False
             return view
+        self._placements_copied = True
         return np.empty((len(placements), 12))  # pragma: no cover - layout differs: copied in kinematics
 
     # parameters -----------------------------------------------------------------------------
@@ -270,7 +272,7 @@ class MarkerModel:
         The arrays are reused buffers: copy them to keep them past the next call.
         """
         pin.computeJointJacobians(self.pin_model, self.data, np.asarray(q, dtype=float))
-        if not self._placement_view_live():
+        if self._placements_copied:
             self._placements[:] = [np.concatenate([m.rotation.reshape(-1, order="F"), m.translation]) for m in self.data.oMi]
         marker_kinematics(
             self._placements,
@@ -284,9 +286,6 @@ class MarkerModel:
             self._jac,
         )
         return self._positions, self._jac
-
-    def _placement_view_live(self) -> bool:
-        return hasattr(self, "_placement_refs")
 
     def positions(self, q: npt.ArrayLike) -> Array:
         """Marker world positions (M, 3) [m] at q with the current parameters (a fresh array)."""
