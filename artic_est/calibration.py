@@ -56,9 +56,10 @@ import pinocchio as pin
 import scipy.linalg
 import scipy.sparse
 from scipy.optimize import least_squares
+from scipy.stats import chi2
 
 from .errors import CalibrationError
-from .identifiability import Direction, prior_decided_directions
+from .identifiability import Direction, identifiable_covariance, prior_decided_directions
 from .ik import align_base, solve_ik
 from .model import MarkerModel
 from .poses import (
@@ -71,6 +72,7 @@ from .poses import (
     integrate_poses,
     limited_joints,
     marker_positions,
+    min_visible_markers,
     pose_features,
     seed_poses,
     select_frames,
@@ -92,6 +94,7 @@ _REFIT_ITERATIONS = 12  # Levenberg-Marquardt iterations of each random start
 _WARM_START_FRAMES = 100  # above this many frames, a spread-out subset of this size is solved first
 _WEIGHT_TOLERANCE = 1e-3  # robust weights have settled when none moves more than this
 _ON_LIMIT = 1e-9  # a pose coordinate this close to a joint limit is on it
+NOISE_FLOOR = 0.5  # the calibrated model's marker noise is at least this share of the configured one
 _NOISE_RATIO_WARNING = 1.5  # residuals this many times larger or smaller than the configured noise get a warning
 
 
@@ -132,6 +135,13 @@ class CalibrationResult:
         weights: Final robust weights (N, M) (1 for least squares, 0 where not seen).
         robust: The robust loss used, or None.
         iterations: Jacobian evaluations of the solver.
+        filter_covariance: The posterior covariance (P, P) without the directions left to the
+            priors (`identifiability.identifiable_covariance`): what the calibrated YAML carries
+            into the filter.
+        marker_std_m: Each marker's noise std (M,) [m] as its residuals measure it (robust: the
+            median squared residual, corrected for what the pose fit absorbs; NaN if never seen).
+        recording_frames: Frames of the whole recording the parameters were refined over by the
+            parameter-augmented filter (`frames="all"`), 0 when only `frames` were used.
     """
 
     model: MarkerModel
@@ -157,6 +167,9 @@ class CalibrationResult:
     weights: Array
     robust: str | None
     iterations: int
+    filter_covariance: Array
+    marker_std_m: Array
+    recording_frames: int = 0
 
     def summary(self) -> str:
         """A table: parameter, initial, calibrated, ±std, unit (mm for m, deg for rad) and flags."""
@@ -174,7 +187,9 @@ class CalibrationResult:
                 f"{self.std[k] * scale:9.2f}  {unit:<4}  {', '.join(flags)}"
             )
         lines.append("")
-        lines.append(f"{len(self.frames)} frames, cost {self.cost:.1f}, {self.solver_s:.2f} s")
+        refined = f", refined over all {self.recording_frames} frames of the recording" if self.recording_frames else ""
+        lines.append(f"{len(self.frames)} frames{refined}, cost {self.cost:.1f}, {self.solver_s:.2f} s")
+        lines.append("marker noise [mm]: " + ", ".join(f"{n} {1000 * s:.2f}" for n, s in zip(self.model.marker_names, self.marker_std_m)))
         names = self.model.marker_names
         lines.append("rms residual [mm]: " + ", ".join(f"{n} {1000 * r:.1f}" for n, r in zip(names, self.rms_m)))
         if self.unidentified:
@@ -213,7 +228,16 @@ def _check_markers(model: MarkerModel, markers: npt.ArrayLike) -> Array:
 
 
 def _frame_indices(model: MarkerModel, markers: Array, frames, progress: Progress | None) -> tuple[npt.NDArray[np.int64], Array]:
-    """The frames to use and their IK seeds: chosen (None / a count) or given (indices)."""
+    """The frames to use and their IK seeds: chosen (None / a count), every usable one ("all"), or given (indices)."""
+    if isinstance(frames, str):
+        if frames != "all":
+            raise CalibrationError(f"frames: '{frames}' is not a frame count; give a number, 'all', or a list of frame indices")
+        usable = np.flatnonzero((~np.isnan(markers).any(axis=2)).sum(axis=1) >= min_visible_markers(model))
+        if usable.size == 0:
+            raise CalibrationError(f"markers: no frame sees {min_visible_markers(model)} or more markers, which a frame needs to tell its pose")
+        if progress is not None:
+            progress("seeding poses", 0, 1)
+        return usable.astype(np.int64), seed_poses(model, markers[usable])
     if frames is None or isinstance(frames, (int, np.integer)):
         n = DEFAULT_FRAMES if frames is None else int(frames)
         if n < 1:
@@ -641,7 +665,7 @@ def _solve(
 def calibrate(
     model: MarkerModel,
     markers: npt.ArrayLike,
-    frames: int | Sequence[int] | None = None,
+    frames: int | str | Sequence[int] | None = None,
     robust: str | None = None,
     robust_scale_m: float | None = None,
     progress: Progress | None = None,
@@ -654,7 +678,8 @@ def calibrate(
         model: The initial model: its `p` is the starting point, its `params` the priors
             (mean `values`, `std`, bounds). It is left unchanged.
         markers: Positions of shape (T, M, 3) in [m] in the model's marker order, NaN = missing.
-        frames: None for DEFAULT_FRAMES frames chosen to span the motion, a count N, or indices.
+        frames: None for DEFAULT_FRAMES frames chosen to span the motion, a count N, "all" for
+            every frame seeing enough markers to tell its pose, or indices.
         robust: None (least squares), 'huber', 'soft_l1' or 'cauchy' (redescending: a far
             outlier loses all weight), on each marker's 3-vector residual.
         robust_scale_m: Residual norm [m] where the robust loss starts down-weighting
@@ -677,6 +702,7 @@ def calibrate(
         raise CalibrationError(f"robust_scale_m: {robust_scale_m!r} is not a positive length in m; give e.g. 0.01")
     markers = _check_markers(model, markers)
     work, base_warning = _base_prior_from_data(model, markers)  # a private copy: the caller's model never changes
+    initial = work.p.copy()  # before the solve sets the estimates on `work`
     free = np.flatnonzero(work.params.std > 0)
     indices, seeds = _frame_indices(work, markers, frames, progress)
     problem = _Problem(work, markers[indices], seeds, free)
@@ -759,12 +785,14 @@ def calibrate(
         warnings.append(f"markers {unseen} are not seen in the frames used: their offsets stay at the prior")
     weights = np.zeros((len(indices), work.n_markers))
     weights[problem.frame_of, problem.marker_of] = problem.weights
+    marker_std = _marker_noise(problem, x, residuals)
+    filter_covariance = identifiable_covariance(work, information)
 
     return CalibrationResult(
-        model=calibrated_model(work, p_hat, covariance),
+        model=calibrated_model(work, p_hat, covariance, filter_covariance, marker_std),
         params=p_hat,
         std=std,
-        initial=work.p.copy(),
+        initial=initial,
         prior=work.params.values.copy(),
         covariance=covariance,
         information=information,
@@ -784,7 +812,33 @@ def calibrate(
         weights=weights,
         robust=robust,
         iterations=iterations,
+        filter_covariance=filter_covariance,
+        marker_std_m=marker_std,
     )
+
+
+def _marker_noise(problem: _Problem, x: Array, residuals: Array) -> Array:
+    """Each marker's noise std (M,) [m] from its residuals (K, 3) at the optimum, robustly.
+
+    An observation's squared residual has expectation σ² (3 - l_k), l_k its leverage (the share of
+    its 3 coordinates its frame's pose absorbs: the trace of its rows of J A^-1 J', A = J'J of the
+    frame). σ_m² = median_k(|r_k|² / (3 - l_k)) · 3 / median(χ²₃) over the marker's observations:
+    an outlier moves a median little.
+    """
+    jq, _ = problem.frame_jacobians(x, limits=False)  # (N, 3M + n_c, nv), whitened rows
+    a = jq.transpose(0, 2, 1) @ jq
+    m = problem.model.n_markers
+    rows = jq[:, : 3 * m].reshape(problem.n_frames, m, 3, problem.nv)
+    a_pinv = np.linalg.pinv(a, rcond=1e-10, hermitian=True)  # (N, nv, nv)
+    leverage = np.einsum("fmkv,fvw,fmkw->fm", rows, a_pinv, rows)[problem.frame_of, problem.marker_of]  # (K,)
+    ratio = np.sum(residuals**2, axis=1) / np.maximum(3.0 - leverage, 0.5)
+    median_chi2 = float(chi2.ppf(0.5, 3)) / 3.0
+    out = np.full(m, np.nan)
+    for k in range(m):
+        mine = problem.marker_of == k
+        if mine.any():
+            out[k] = np.sqrt(np.median(ratio[mine]) / median_chi2)
+    return out
 
 
 # where the data put a fixed base -----------------------------------------------------------------
@@ -810,7 +864,7 @@ def _base_prior_from_data(model: MarkerModel, markers: Array) -> tuple[MarkerMod
     if candidates.size == 0:
         return model.with_params(model.p), None
     config = model.config
-    floating = MarkerModel(replace(config, base=replace(config.base, mode="floating")), model.p[prm.base.stop :])
+    floating = MarkerModel(replace(config, base=replace(config.base, mode="floating"), covariance=None), model.p[prm.base.stop :])
     rng = np.random.default_rng(0)
     best_rms, best_root = np.inf, None
     for k in candidates[np.linspace(0, candidates.size - 1, min(_BASE_ALIGN_FRAMES, candidates.size)).astype(int)]:
@@ -917,12 +971,16 @@ def _motion_warnings(model: MarkerModel, ranges: Array, undetermined: npt.NDArra
     return warnings
 
 
-def calibrated_model(model: MarkerModel, p: Array, covariance: Array) -> MarkerModel:
+def calibrated_model(
+    model: MarkerModel, p: Array, covariance: Array, filter_covariance: Array | None = None, marker_std: Array | None = None
+) -> MarkerModel:
     """The model whose config holds the estimates `p` (P,) as initial values and posterior stds as prior stds.
 
     A fixed base's prior becomes the estimated pose (R_prior·exp(r) as rpy, r reset to 0), its
     rotation std that of the rotation vector about the new prior (J_r(r) Σ_r J_r'). A marker's
-    single std is the largest posterior std of its three offset coordinates.
+    single std is the largest posterior std of its three offset coordinates. `filter_covariance`
+    (P, P), re-expressed the same way, becomes the model's `param_covariance`; `marker_std` (M,)
+    [m], where finite, its noise (at least `NOISE_FLOOR` of the configured one).
     """
     cfg = model.config
     prm = model.params
@@ -944,6 +1002,10 @@ def calibrated_model(model: MarkerModel, p: Array, covariance: Array) -> MarkerM
         )
         changes["base"] = replace(cfg.base, prior=prior)
         values[3:6] = 0.0
+        if filter_covariance is not None:
+            turn = np.eye(len(p))
+            turn[3:6, 3:6] = jr
+            filter_covariance = turn @ filter_covariance @ turn.T
     changes["segments"] = tuple(
         replace(s, init=float(v), std=float(e)) for s, v, e in zip(cfg.segments, p[prm.segments], std[prm.segments])
     )
@@ -951,4 +1013,9 @@ def calibrated_model(model: MarkerModel, p: Array, covariance: Array) -> MarkerM
     changes["markers"] = tuple(
         replace(m, offset=tuple(float(v) for v in o), std=float(e.max())) for m, o, e in zip(cfg.markers, offsets, offset_std)
     )
-    return model.with_params(values, **changes)
+    if marker_std is not None:  # at most halving the configured noise: the frames used fit better than the others will
+        changes["marker_std"] = tuple(
+            max(float(s), NOISE_FLOOR * c) if np.isfinite(s) and s > 0 else c for s, c in zip(marker_std, cfg.marker_std)
+        )
+    covariance_out = None if filter_covariance is None else 0.5 * (filter_covariance + filter_covariance.T)
+    return model.with_params(values, covariance=covariance_out, **changes)

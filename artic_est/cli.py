@@ -212,12 +212,18 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
     flag = parser.add_argument
     flag("--markers", metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz); without it: a simulated recording "
          "(10 s, 480 Hz, 3 mm noise, 10 %% occlusion) tracked against its truth")
-    flag("--out", default="angles.csv", metavar="FILE", help="angles .csv or .npz (default angles.csv)")
+    flag("--out", default="angles.csv", metavar="FILE", help="angles .csv or .npz, or for OpenSim .mot (degrees) or .sto "
+         "(degrees, with stds) (default angles.csv)")
     flag("--smooth", action="store_true", help="write the RTS-smoothed estimates (offline)")
     flag("--degrees", action="store_true", help="angles and their stds in degrees (default rad)")
     flag("--output-hz", type=float, metavar="HZ", help="one row per 1/HZ s (default: one row per marker frame)")
     flag("--no-tune", action="store_true", help="keep the config's jerk_psd (default: scale it to the recording by "
          "maximum likelihood over its first 20 s)")
+    flag("--refine", action=argparse.BooleanOptionalAction, default=None,
+         help="also refine the model's parameters from the markers (the calibration's covariance as their prior; on a file: "
+         "from its first 20 s, then tracked with them). Default: on for a file when the model is a calibrated YAML, off live")
+    flag("--no-consider", action="store_true", help="ignore a calibrated YAML's parameter covariance (default: the filter "
+         "carries it, so the stds include what the calibration left uncertain)")
     add_live_arguments(parser)
 
 
@@ -283,7 +289,9 @@ def run_track(args: argparse.Namespace) -> int:
         model, scale = tune_jerk_psd(model, data.head(TUNE_SECONDS))
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
     with Viewers(args, model) as viewers:
-        filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate)
+        filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate,
+                                             refine=bool(args.refine) if args.refine is not None else model.param_covariance is not None,
+                                             consider=model.param_covariance is not None and not args.no_consider)
     result = smoothed if smoothed is not None else filtered
     errors = None if truth is None else tracking_errors(model, result, truth.time, truth.q)
     print_track_summary(model, result, errors)
@@ -418,12 +426,13 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     from .io import write_angles
     from .ekf import JerkEKF
     from .sources.udp import UdpPublisher, UdpSource
-    from .tracking import filter_source
+    from .tracking import filter_source, make_filter
 
     stop = threading.Event()
     warm_up, zero = JerkEKF(model), model.positions(model.neutral())
     warm_up.step(0.0, zero), warm_up.step(1e-3, zero)  # load the compiled kernels before the first datagram
-    ekf = JerkEKF(model)
+    consider = model.param_covariance is not None and not args.no_consider
+    ekf = make_filter(model, consider=consider, refine=bool(args.refine))
     nv = model.nv
     with StopOnSignals(stop), UdpSource(args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop) as source:
         with Viewers(args, model) as viewers:
@@ -544,13 +553,31 @@ def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
     flag = parser.add_argument
     flag("--markers", required=True, metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
-    flag("--frames", type=int, default=20, metavar="N", help="frames to calibrate from, chosen to span the motion (default 20)")
+    flag("--frames", type=_frame_count, default=CALIBRATION_FRAMES, metavar="N|all",
+         help=f"frames to calibrate from, chosen to span the motion, or 'all' usable frames (default {CALIBRATION_FRAMES}, "
+         "or every frame of a shorter recording; the paper used 20)")
     flag("--robust", nargs="?", const="huber", choices=["huber", "soft_l1", "cauchy"], default=None,
          help="robust loss on each marker's residual against outliers: huber (the default when given), soft_l1 or cauchy")
     flag("--robust-scale", type=float, default=None, metavar="M",
          help="marker residual in m beyond which --robust down-weights (default 3 x the marker noise std)")
     flag("--out", required=True, metavar="FILE", help="calibrated model YAML to write (load it with --config)")
     flag("--plot", metavar="FIG", help="figure (.png .pdf .svg) of the calibrated parameters with their stds")
+
+
+CALIBRATION_FRAMES = 200  # the lengths reach their Cramér-Rao floor's plateau there, in about a second
+
+
+def _frame_count(text: str) -> int | str:
+    """--frames: a positive count or 'all'."""
+    if text == "all":
+        return text
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a frame count; give a number such as 200, or all") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n} is not a frame count; give 1 or more, or all")
+    return n
 
 
 def calibration_progress(stage: str, done: int, total: int) -> None:
@@ -573,7 +600,12 @@ def run_calibrate(args: argparse.Namespace) -> int:
     data = read_markers(args.markers, names=model.marker_names)
     check_scale(data, model.size_m, args.markers)
     try:
-        result = calibrate(model, data.markers, frames=args.frames, robust=args.robust,
+        frames = args.frames
+        if isinstance(frames, int) and frames > len(data):
+            if frames != CALIBRATION_FRAMES:
+                print(f"warning: --frames {frames} is more than the recording's {len(data)} frames; using all of them", file=sys.stderr)
+            frames = "all"
+        result = calibrate(model, data.markers, frames=frames, robust=args.robust,
                            robust_scale_m=args.robust_scale, progress=calibration_progress)
     finally:
         print(file=sys.stderr)

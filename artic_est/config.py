@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
+import numpy as np
 import yaml
 
 from .errors import ConfigError
@@ -102,6 +103,8 @@ class ModelConfig:
     couplings: tuple[CouplingConfig, ...] = ()
     calibration: Mapping[str, Any] | None = None
     source: Path | None = None
+    covariance: tuple[tuple[str, ...], Any] | None = None
+    """The calibration's posterior covariance of the parameters: (names (P,), matrix (P, P)), or None."""
 
 
 TOP_KEYS = ("name", "urdf", "base", "joints", "segments", "markers", "noise", "rates", "couplings", "calibration")
@@ -254,6 +257,7 @@ def parse_config(data: dict, path: Path | None) -> ModelConfig:
     calibration = data.get("calibration")
     if calibration is not None and not isinstance(calibration, dict):
         check.fail("calibration", "expected the mapping a calibration writes; delete the key")
+    covariance = _parse_covariance(check, calibration) if calibration is not None else None
     name = data.get("name", path.stem if path is not None else info.path.stem)
     return ModelConfig(
         name=str(name),
@@ -269,7 +273,33 @@ def parse_config(data: dict, path: Path | None) -> ModelConfig:
         couplings=couplings,
         calibration=calibration,
         source=path,
+        covariance=covariance,
     )
+
+
+def _parse_covariance(check: _Checker, calibration: dict) -> tuple[tuple[str, ...], np.ndarray] | None:
+    """`calibration.covariance` with `calibration.parameter_names`: a symmetric positive semi-definite
+    matrix (the directions left to the priors have none: `identifiability.identifiable_covariance`)
+    whose held parameters (zero variance) have zero rows."""
+    if "covariance" not in calibration:
+        return None
+    names = calibration.get("parameter_names")
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
+        check.fail("calibration.parameter_names", "give the list of parameter names (each once) the covariance's rows follow, as calibrate writes it")
+    rows = calibration["covariance"]
+    n = len(names)
+    if not isinstance(rows, list) or len(rows) != n or not all(isinstance(r, list) and len(r) == n for r in rows):
+        check.fail("calibration.covariance", f"is not a {n} x {n} list of rows (one per parameter name); re-run calibrate or delete the key")
+    matrix = np.array([[check.number(v, f"calibration.covariance[{i}][{j}]") for j, v in enumerate(r)] for i, r in enumerate(rows)])
+    scale = float(np.max(np.abs(matrix))) if n else 0.0
+    if not np.allclose(matrix, matrix.T, rtol=1e-6, atol=1e-12 * scale):
+        check.fail("calibration.covariance", "is not symmetric; re-run calibrate or delete the key")
+    held = np.diag(matrix) == 0
+    if np.any(matrix[held] != 0):
+        check.fail("calibration.covariance", f"parameter '{names[int(np.flatnonzero(held)[0])]}' has zero variance but non-zero covariances; re-run calibrate or delete the key")
+    if n and np.linalg.eigvalsh(matrix).min() < -1e-7 * scale:  # rounding of a semi-definite matrix
+        check.fail("calibration.covariance", "is not positive semi-definite (a variance is negative or the matrix was edited); re-run calibrate or delete the key")
+    return tuple(names), matrix
 
 
 def _list(check: _Checker, data: dict, key: str) -> list:

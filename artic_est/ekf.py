@@ -69,7 +69,10 @@ class History:
 
     Each entry k: time, dt from the previous entry [s], the predicted mean (q, v, a) and covariance
     before the update, the filtered mean and covariance after it, and whether the track restarted.
+    `jerk_psd` (nv,) is the motion model the filter ran with (the smoother uses the same).
     """
+
+    jerk_psd: Array = field(default_factory=lambda: np.zeros(0))
 
     time: list = field(default_factory=list)
     dt: list = field(default_factory=list)
@@ -133,6 +136,9 @@ class JerkEKF:
         marker_lost_s: One marker gated without a break for longer than this [s] also restarts it
             (a joint that drifted while its marker was hidden).
         record: Keep a `History` for the RTS smoother.
+        jerk_psd: The motion model's spectral density per tangent coordinate (nv,) [rad²/s⁵ or
+            m²/s⁵]; default the model's `noise.jerk_psd`.
+        marker_std: Marker noise std (M,) [m]; default the model's `noise.marker_std`.
     """
 
     def __init__(
@@ -143,6 +149,8 @@ class JerkEKF:
         reacquire_after_s: float = DEFAULT_REACQUIRE_AFTER_S,
         marker_lost_s: float = DEFAULT_MARKER_LOST_S,
         record: bool = False,
+        jerk_psd: npt.ArrayLike | None = None,
+        marker_std: npt.ArrayLike | None = None,
     ) -> None:
         self.model = model
         self.nv = model.nv
@@ -150,9 +158,16 @@ class JerkEKF:
         self.lost_frames = lost_frames
         self.reacquire_after_s = reacquire_after_s
         self.marker_lost_s = marker_lost_s
-        self.variance = model.marker_std**2
-        self.psd = np.ascontiguousarray(model.jerk_psd, dtype=float)
-        self.history = History() if record else None
+        std = model.marker_std if marker_std is None else np.broadcast_to(np.asarray(marker_std, dtype=float), (model.n_markers,))
+        psd = model.jerk_psd if jerk_psd is None else np.broadcast_to(np.asarray(jerk_psd, dtype=float), (model.nv,))
+        if not (np.all(np.isfinite(std)) and np.all(std > 0)):
+            raise TrackingError(f"marker_std: {np.asarray(std).tolist()} must be positive stds in m, one per marker")
+        if not (np.all(np.isfinite(psd)) and np.all(psd >= 0)):
+            raise TrackingError(f"jerk_psd: {np.asarray(psd).tolist()} must be non-negative spectral densities, one per tangent coordinate")
+        self.marker_std = np.ascontiguousarray(std, dtype=float)
+        self.variance = self.marker_std**2
+        self.psd = np.ascontiguousarray(psd, dtype=float)
+        self.history = History(jerk_psd=self.psd.copy()) if record else None
         self.time: float | None = None
         self.q = model.neutral()
         self.va = np.zeros(2 * self.nv)  # [qd | qdd]
@@ -191,21 +206,13 @@ class JerkEKF:
         dt = self._predict_to(t)
         if record:  # the smoother needs the prediction as it was before the update
             prior = (self.q.copy(), self.va.copy(), self.cov.copy())
-        positions, jac = self.model.kinematics(self.q)
-        m = self.model.n_markers
-        used, gated, q_std = np.empty(m, np.bool_), np.empty(m, np.bool_), np.empty(self.nv)
-        coupling_residual = -(self._coupling @ self.model.difference(self._zero, self.q)) if len(self._coupling) else self._no_coupling
-        nis, n_used, n_gated, logdet = gated_update(
-            self.cov, self.va, jac, frame, positions, self.variance, self.gate,
-            self._coupling, coupling_residual, self._coupling_variance, self._dq, used, gated, q_std,
-        )
-        if n_used < 0:
-            raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
+        used, gated, q_std, n_used, n_gated = self._measure(t, frame)
+        nis, logdet = self._nis, self._logdet
         self._q_std = q_std
         if n_used:
             dof = 3 * n_used + len(self._coupling)
             self.log_likelihood -= 0.5 * (nis + logdet + dof * LOG_2PI)
-            self.q = self._advance(self.q, self._dq)
+            self._apply(self._dq)
             self._last_update = t
         self._bad_frames = self._bad_frames + 1 if n_gated > n_used and n_gated + n_used >= 2 else 0
         if n_gated and persistent_gating(self._gated_since, used, gated, t) > self.marker_lost_s:
@@ -225,6 +232,26 @@ class JerkEKF:
         return self._estimate(t, self._q_std.copy(), none, none)
 
     # internals -------------------------------------------------------------------------------
+
+    def _measure(self, t: float, frame: Array) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], Array, int, int]:
+        """The gated update at the predicted state: covariance and [qd, qdd] in place, the q step in
+        `_dq`, NIS and log det S in `_nis`, `_logdet`. Returns used (M,), gated (M,), q_std (nv,)
+        and the counts of used and gated markers."""
+        positions, jac = self.model.kinematics(self.q)
+        m = self.model.n_markers
+        used, gated, q_std = np.empty(m, np.bool_), np.empty(m, np.bool_), np.empty(self.nv)
+        coupling_residual = -(self._coupling @ self.model.difference(self._zero, self.q)) if len(self._coupling) else self._no_coupling
+        self._nis, n_used, n_gated, self._logdet = gated_update(
+            self.cov, self.va, jac, frame, positions, self.variance, self.gate,
+            self._coupling, coupling_residual, self._coupling_variance, self._dq, used, gated, q_std,
+        )
+        if n_used < 0:
+            raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
+        return used, gated, q_std, n_used, n_gated
+
+    def _apply(self, dq: Array) -> None:
+        """Move the mean by the update's q step dq (nv,) (limits respected)."""
+        self.q = self._advance(self.q, dq)
 
     def _predict_to(self, t: float) -> float:
         """Move mean and covariance to time t [s]; returns the step dt [s]."""
@@ -279,7 +306,7 @@ class JerkEKF:
         """q block from the IK's information (plus a 1-unit prior); qd, qdd from the jerk noise over 0.1 s."""
         nv = self.nv
         _, jac = self.model.kinematics(q)
-        j = jac[visible].reshape(-1, nv) / np.repeat(self.model.marker_std[visible], 3)[:, None]
+        j = jac[visible].reshape(-1, nv) / np.repeat(self.marker_std[visible], 3)[:, None]
         cov = np.zeros((3 * nv, 3 * nv))
         information_inverse = np.linalg.inv(j.T @ j + np.eye(nv))
         cov[:nv, :nv] = 0.5 * (information_inverse + information_inverse.T)

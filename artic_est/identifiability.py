@@ -157,3 +157,33 @@ def _compensating_joints(model: MarkerModel, qs: Array, free: Array, dp_free: Ar
         else:
             out.append(tuple(name for name, c in zip(model.joint_names, columns) if s[c] >= 0.3 * s.max()))
     return out
+
+
+def identifiable_covariance(model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD, prior_only: bool = False) -> Array:
+    """The parameters' covariance (P, P) without the directions the data leaves to the priors.
+
+    In the prior-whitened parameters (p_k / std_k) the data's information has eigenvectors v_j
+    and data/prior ratios μ_j; the posterior covariance is Σ_j v_j v_j' / (1 + μ_j). The
+    directions with μ_j < `threshold` (those `prior_decided_directions` reports) are conventions of
+    the config — where the zero pose puts a lone marker, the base about an axis the markers cannot
+    tell — not uncertainties a filter can reduce or a calibration got wrong: they are held (zero
+    variance) here, so a filter carrying this covariance neither widens the angles by a prior's
+    width nor drifts along them (an EKF linearised at its moving estimate would).
+
+    Args:
+        information: The data's information on p (P, P) (priors excluded), e.g.
+            `CalibrationResult.information`.
+        prior_only: The prior's covariance restricted to the identifiable directions (μ dropped).
+    """
+    free = np.flatnonzero(model.params.std > 0)
+    out = np.zeros((len(model.p),) * 2)
+    if free.size == 0:
+        return out
+    scale = model.params.std[free]
+    ratios, vectors = np.linalg.eigh(scale[:, None] * information[np.ix_(free, free)] * scale[None, :])
+    keep = ratios >= threshold
+    shrink = np.ones(int(keep.sum())) if prior_only else 1.0 / (1.0 + ratios[keep])
+    v = scale[:, None] * vectors[:, keep]
+    cov = (v * shrink) @ v.T
+    out[np.ix_(free, free)] = 0.5 * (cov + cov.T)
+    return out

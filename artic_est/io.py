@@ -93,14 +93,18 @@ def write_angles_npz(path: str | os.PathLike, model: MarkerModel, track: Track, 
 
 
 def write_angles(path: str | os.PathLike, model: MarkerModel, track: Track, degrees: bool = False) -> None:
-    """Write a Track as .csv or .npz, by extension."""
+    """Write a Track as .csv or .npz, or as OpenSim's .mot / .sto (always degrees; opensim_files), by extension."""
     ext = os.path.splitext(str(path))[1].lower()
     if ext == ".npz":
         write_angles_npz(path, model, track, degrees)
     elif ext == ".csv":
         write_angles_csv(path, model, track, degrees)
+    elif ext in (".mot", ".sto"):
+        from .opensim_files import write_mot, write_sto  # imports this module: loaded when asked for
+
+        (write_mot if ext == ".mot" else write_sto)(path, model, track)
     else:
-        raise TrackingError(f"{path}: unknown angles format '{ext}'; write .csv or .npz")
+        raise TrackingError(f"{path}: unknown angles format '{ext}'; write .csv, .npz, .mot or .sto")
 
 
 # calibrated YAML --------------------------------------------------------------------------------
@@ -188,7 +192,7 @@ def calibrated_config_dict(result: "CalibrationResult", path: str | os.PathLike,
         m.name: {"link": m.link, "offset": _flow(_metres(v) for v in m.offset), "std": _std(m.std)} for m in calibrated.markers
     }
     names = [m.name for m in config.markers]
-    stds = [float(s) for s in config.marker_std]
+    stds = [_std(s) for s in calibrated.marker_std]  # the residuals' noise where they measured it
     marker_std: Any = stds[0] if len(set(stds)) == 1 else {n: s for n, s in zip(names, stds)}
     out["noise"] = {"marker_std": marker_std, "jerk_psd": {k: float(v) for k, v in config.jerk_psd.items()}}
     out["rates"] = {"predict_hz": float(config.predict_hz)}
@@ -206,7 +210,14 @@ def calibrated_config_dict(result: "CalibrationResult", path: str | os.PathLike,
         "at_bound": [n for n, flag in zip(result.model.params.names, result.at_bound) if flag],
         "undetermined_joints": list(result.undetermined),
         "warnings": list(result.warnings),
+        "recording_frames": int(result.recording_frames),
+        "marker_std_prior_m": {n: float(s) for n, s in zip(names, config.marker_std)},
     }
+    if calibrated.covariance is not None:
+        parameter_names, matrix = calibrated.covariance
+        keep = np.flatnonzero(np.diag(matrix) > 0)  # held parameters carry none
+        out["calibration"]["parameter_names"] = [parameter_names[k] for k in keep]
+        out["calibration"]["covariance"] = [_flow(float(f"{v:.10g}") + 0.0 for v in matrix[k, keep]) for k in keep]
     return out
 
 

@@ -134,6 +134,7 @@ class MarkerModel:
         ).reshape(len(self._segment_joint), self.n_markers)
 
         self.params = self._build_parameters()
+        self.param_covariance = self._parameter_covariance()
         self.marker_std = np.array(config.marker_std)
         self.predict_hz = config.predict_hz
         self.jerk_psd = self._tangent_psd()
@@ -421,9 +422,33 @@ class MarkerModel:
         """Index in the tangent space (nv,) of a tracked joint."""
         return self.pin_model.joints[self.pin_model.getJointId(name)].idx_v
 
-    def with_params(self, values: npt.ArrayLike, **config_changes) -> "MarkerModel":
-        """A new model whose initial parameters are `values` (same config otherwise)."""
+    def with_params(self, values: npt.ArrayLike, covariance: npt.ArrayLike | None = None, **config_changes) -> "MarkerModel":
+        """A new model whose initial parameters are `values` (same config otherwise).
+
+        Args:
+            covariance: The parameters' posterior covariance (P, P) in `params.names` order
+                (`param_covariance`); default the model's own.
+        """
+        if covariance is not None:
+            config_changes["covariance"] = (self.params.names, np.array(covariance, dtype=float))
         return MarkerModel(replace(self.config, **config_changes) if config_changes else self.config, values)
+
+    def _parameter_covariance(self) -> Array | None:
+        """The config's calibration covariance in `params.names` order (P, P): parameters it leaves out keep their prior variance."""
+        if self.config.covariance is None:
+            return None
+        names, matrix = self.config.covariance
+        index = {n: k for k, n in enumerate(self.params.names)}
+        unknown = [n for n in names if n not in index]
+        if unknown:
+            raise ConfigError(
+                f"{self.config.source}: calibration.parameter_names: '{unknown[0]}' is not a parameter of this model "
+                f"(valid: {list(self.params.names)}); re-run calibrate or delete calibration.covariance"
+            )
+        out = np.diag(self.params.std**2)
+        rows = np.array([index[n] for n in names], dtype=np.int64)
+        out[np.ix_(rows, rows)] = matrix
+        return out
 
     @property
     def size_m(self) -> float:

@@ -13,6 +13,7 @@ from .ekf import Estimate, JerkEKF, max_variances
 from .errors import TrackingError
 from .kernels import predict_state
 from .model import MarkerModel
+from .refine import ParameterEKF, refine_parameters
 from .smoother import Smoothed, rts_smooth
 from .sources.base import MarkerData
 
@@ -86,6 +87,23 @@ class _Rows:
         return Track.from_estimates(self.estimates, self.covariances, us_per_frame)
 
 
+REFINE_SECONDS = 20.0  # of a recording, what `refine` learns the parameters from (they are constant)
+
+
+def make_filter(model: MarkerModel, record: bool = False, consider: bool = False, refine: bool = False, **options) -> JerkEKF:
+    """The filter for a model: `ParameterEKF` to carry (consider) or refine its parameters' uncertainty, else `JerkEKF`.
+
+    Args:
+        consider: Carry the model's parameter covariance (`param_covariance`, the calibration's)
+            into the filter: gates, gains and q_std account for it.
+        refine: Also estimate the parameters online.
+        **options: As `JerkEKF`.
+    """
+    if consider or refine:
+        return ParameterEKF(model, refine=refine, **options)
+    return JerkEKF(model, record=record, **options)
+
+
 def output_times(times: Array, output_hz: float) -> Array:
     """A regular grid at output_hz [Hz] spanning the recording's times [s]."""
     if not output_hz > 0:
@@ -101,9 +119,10 @@ def filter_recording(
     record: bool = False,
     progress: Callable[[int, int], None] | None = None,
     on_estimate: Callable[[Estimate, np.ndarray], None] | None = None,
+    consider: bool = False,
     **ekf_options,
 ) -> tuple[Track, JerkEKF]:
-    """Run the JerkEKF over every frame of `data` (markers in model order).
+    """Run the JerkEKF (`consider`: the ParameterEKF carrying the model's parameter covariance) over every frame of `data` (markers in model order).
 
     Rows are the frames, or with output_hz a regular grid (the filter predicts to each grid time
     between frames, as a controller reading it at that rate would see it). `on_estimate(estimate,
@@ -113,7 +132,7 @@ def filter_recording(
         raise TrackingError(f"markers have {data.markers.shape[1]} columns, the model {model.n_markers}; match them by label first")
     if len(data) == 0:
         raise TrackingError("the recording has no frame")
-    ekf = JerkEKF(model, record=record, **ekf_options)
+    ekf = make_filter(model, record=record, consider=consider, **ekf_options)
     grid = None if output_hz is None else output_times(data.times, output_hz)
     rows = _Rows(ekf)
     g = 0
@@ -201,15 +220,30 @@ def track_recording(
     smooth: bool = False,
     progress: Callable[[int, int], None] | None = None,
     on_estimate: Callable[[Estimate, np.ndarray], None] | None = None,
+    refine: bool = False,
+    consider: bool | None = None,
     **ekf_options,
 ) -> tuple[Track, Track | None]:
     """Filter a recording (and smooth it): returns (filtered, smoothed or None).
 
     With smoothing the filtered track has one row per frame and output_hz applies to the smoothed
     one. `on_estimate(estimate, frame)` is called after each frame's filter update.
+
+    Args:
+        refine: First refine the model's parameters on the recording (`refine.refine_parameters`
+            over its first `REFINE_SECONDS`, the prior the model's covariance), then track with them.
+        consider: Carry the parameters' covariance (the model's `param_covariance`, e.g. from a
+            calibrated YAML) into the filter (default: with `refine`). The smoother runs on the
+            plain filter (its σ then leaves the parameters' uncertainty out).
     """
+    if refine:
+        head = data.head(REFINE_SECONDS)
+        options = {k: v for k, v in ekf_options.items() if k in ("jerk_psd", "marker_std", "gate_probability")}
+        model = refine_parameters(model, head.times, head.markers, **options).model
+    consider = refine if consider is None else consider
     filtered, ekf = filter_recording(
-        model, data, None if smooth else output_hz, record=smooth, progress=progress, on_estimate=on_estimate, **ekf_options
+        model, data, None if smooth else output_hz, record=smooth, progress=progress, on_estimate=on_estimate,
+        consider=consider and not smooth, **ekf_options,
     )
     if not smooth:
         return filtered, None
@@ -234,7 +268,7 @@ def tune_jerk_psd(
     a, b = np.log10(low), np.log10(high)
 
     def likelihood(log_scale: float) -> float:
-        _, ekf = filter_recording(with_jerk_scale(model, 10.0**log_scale), data)
+        _, ekf = filter_recording(model, data, jerk_psd=model.jerk_psd * 10.0**log_scale)
         return ekf.log_likelihood
 
     c, d = b - golden * (b - a), a + golden * (b - a)

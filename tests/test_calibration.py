@@ -439,8 +439,10 @@ def test_yaml_round_trip(finger, calibrated, tmp_path):
     assert_close(loaded.params.std[prm.offsets].reshape(-1, 3)[:, 0], offsets, rtol=5e-3)
     assert_close(loaded.params.std[3:6], result.model.params.std[3:6], rtol=5e-3)
     assert loaded.config.joints == finger.config.joints and loaded.config.jerk_psd == finger.config.jerk_psd
-    assert_close(loaded.marker_std, finger.marker_std)
+    assert_close(loaded.marker_std, result.marker_std_m, rtol=5e-3)  # the noise the residuals measured
+    assert_close(loaded.param_covariance, result.model.param_covariance, atol=1e-12, rtol=1e-6)
     block = loaded.config.calibration
+    assert_close(list(block["marker_std_prior_m"].values()), finger.marker_std)
     assert block["frames"] == result.frames.tolist()
     assert set(block["rms_m"]) == set(finger.marker_names)
     assert block["unidentified"] == result.unidentified and block["warnings"] == result.warnings
@@ -468,7 +470,7 @@ def test_cli_calibrate_round_trip(finger, calibrated, tmp_path, capsys):
     recording_path = tmp_path / "trial.npz"
     write_markers(recording_path, MarkerData(np.arange(len(markers)) / 100.0, markers, finger.marker_names, 100.0))
     out = tmp_path / "calib.yaml"
-    code = cli.main(["calibrate", "--config", str(INDEX_FINGER), "--markers", str(recording_path), "--out", str(out)])
+    code = cli.main(["calibrate", "--config", str(INDEX_FINGER), "--markers", str(recording_path), "--frames", "20", "--out", str(out)])
     captured = capsys.readouterr()
     assert code == 0, captured.err
     assert "pip_flex.length" in captured.out and "prior-decided" in captured.out and f"wrote {out}" in captured.out

@@ -1,0 +1,242 @@
+"""The filter with the model's uncertainty in its state: consider (Schmidt–Kalman) or refine (augmented) parameters.
+
+`ParameterEKF` is a `JerkEKF` whose state also holds the model's free parameters p (P_f,), which
+are constant (no process noise): mean [q, qd, qdd | p], covariance
+
+    [[P_xx (3 nv, 3 nv), C (3 nv, P_f)],
+     [C',                Σ_pp (P_f, P_f)]],
+
+Σ_pp starting at the calibration's posterior covariance. The markers see q and p
+(H = [dh/dq, 0, 0, dh/dp]), so every gate and gain accounts for what the calibration left
+uncertain, and the reported q_std includes it: a marker offset known to ±2 mm widens the angles it
+decides, instead of biasing them unseen.
+
+- `refine=False` (consider): p stays at the calibrated values; only P_xx and C are updated
+  (Schmidt). The q covariance is that of the filter given a model known to Σ_pp.
+- `refine=True`: p is estimated too (the augmented-state EKF), so the model improves while it
+  tracks. Offline, `refine_parameters` runs it over a recording: the estimate of p at its end uses
+  every frame, linked by the motion model — the poses' uncertainty is then the filter's
+  (a few tenths of what one frame tells), and so is the errors-in-variables bias of a per-frame
+  fit (it scales with the poses' variance).
+
+Cost: the update is dense on [q | p] (nv + P_f): for the index finger (4 + 29) about 3× the
+plain filter's cycle; see README "Speed".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from .ekf import Estimate, JerkEKF
+from .errors import TrackingError
+from .model import MarkerModel
+
+Array = npt.NDArray[np.float64]
+
+
+def parameter_covariance(model: MarkerModel) -> Array:
+    """The covariance (P, P) of the model's parameters: its calibration posterior, else its prior (diag std²)."""
+    cov = model.param_covariance
+    return np.diag(model.params.std**2) if cov is None else cov
+
+
+class ParameterEKF(JerkEKF):
+    """A JerkEKF that carries the uncertainty of the model's free parameters (consider) or estimates them (refine).
+
+    Args:
+        model: The (calibrated) model; the filter keeps a private copy.
+        covariance: Covariance (P, P) of the parameters (`model.params.names` order); default
+            `parameter_covariance(model)`. Parameters with zero variance are held.
+        refine: Estimate the parameters online (True) or only account for their uncertainty (False).
+        **options: As `JerkEKF` (no `record`: the smoother does not take parameter states).
+    """
+
+    def __init__(self, model: MarkerModel, covariance: npt.ArrayLike | None = None, refine: bool = False, **options) -> None:
+        if options.get("record"):
+            raise TrackingError("record: the smoother does not take parameter states; smooth with JerkEKF on the refined model")
+        super().__init__(model.with_params(model.p), **options)
+        cov = parameter_covariance(model) if covariance is None else np.asarray(covariance, dtype=float)
+        n = len(model.p)
+        if cov.shape != (n, n) or not np.all(np.isfinite(cov)):
+            raise TrackingError(f"covariance: shape {cov.shape} is not ({n}, {n}) finite values, one row per parameter {list(model.params.names)}")
+        self.refine = refine
+        self.free = np.flatnonzero(np.diag(cov) > 0)
+        self.p_cov = 0.5 * (cov + cov.T)[np.ix_(self.free, self.free)]  # Σ_pp (P_f, P_f)
+        self.cross = np.zeros((3 * self.nv, len(self.free)))  # C = cov(x, p)
+        self._lower, self._upper = model.params.lower[self.free], model.params.upper[self.free]
+        self._dp = np.zeros(len(self.free))
+        self._cap = self._max_variance  # applied here, to C's rows as well (the kernel would scale P_xx alone)
+        self._max_variance = np.full(self.nv, np.inf)
+
+    @property
+    def params(self) -> Array:
+        """The current parameters (P,) (the calibrated ones unless `refine`)."""
+        return self.model.p.copy()
+
+    @property
+    def params_std(self) -> Array:
+        """Std (P,) of the parameters now (0 for held ones)."""
+        std = np.zeros(len(self.model.p))
+        std[self.free] = np.sqrt(np.maximum(np.diag(self.p_cov), 0.0))
+        return std
+
+    @property
+    def params_covariance(self) -> Array:
+        """Covariance (P, P) of the parameters now."""
+        out = np.zeros((len(self.model.p),) * 2)
+        out[np.ix_(self.free, self.free)] = self.p_cov
+        return out
+
+    # the filter's steps, with the parameter block --------------------------------------------
+
+    def _predict_to(self, t: float) -> float:
+        dt = super()._predict_to(t)
+        if dt > 0:  # C <- F C, per coordinate F = [[1, dt, dt²/2], [0, 1, dt], [0, 0, 1]]
+            nv, c = self.nv, self.cross
+            c[:nv] += dt * c[nv : 2 * nv] + 0.5 * dt * dt * c[2 * nv :]
+            c[nv : 2 * nv] += dt * c[2 * nv :]
+            over = np.flatnonzero(np.diag(self.cov)[:nv] > self._cap)
+            if over.size:  # a coordinate nothing observes stays within its range: scale its rows of P and C together
+                scale = np.ones(3 * nv)
+                for b in range(3):
+                    scale[b * nv + over] = np.sqrt(self._cap[over] / np.diag(self.cov)[over])
+                self.cov *= scale[:, None] * scale[None, :]
+                self.cross *= scale[:, None]
+                self._q_std = np.sqrt(np.diag(self.cov)[:nv])
+        return dt
+
+    def _measure(self, t: float, frame: Array) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], Array, int, int]:
+        nv, n_f = self.nv, len(self.free)
+        positions, jac = self.model.kinematics(self.q)
+        residual = frame - positions  # (M, 3) [m]
+        if np.isinf(frame).any():
+            raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
+        visible = ~np.isnan(frame).any(axis=1)
+        u = np.concatenate([jac, self.model.param_jacobian(positions)[:, :, self.free]], axis=2)  # (M, 3, nv + P_f)
+        # the measured block [q | p] of the joint covariance, and its columns for the whole state
+        p_m = np.block([[self.cov[:nv, :nv], self.cross[:nv]], [self.cross[:nv].T, self.p_cov]])  # (n, n)
+        p_zm = np.block([[self.cov[:, :nv], self.cross], [self.cross[:nv].T, self.p_cov]])  # (3 nv + P_f, n)
+        gated = np.zeros(self.model.n_markers, dtype=bool)
+        rows = np.flatnonzero(visible)
+        if rows.size:
+            s_m = u[rows] @ p_m @ u[rows].transpose(0, 2, 1) + self.variance[rows, None, None] * np.eye(3)  # (k, 3, 3)
+            d2 = np.einsum("ki,ki->k", residual[rows], np.linalg.solve(s_m, residual[rows][:, :, None])[:, :, 0])
+            gated[rows] = d2 > self.gate
+        used = visible & ~gated
+        rows = np.flatnonzero(used)
+        n_c = len(self._coupling)
+        if rows.size == 0:
+            self._nis, self._logdet = 0.0, 0.0
+            return used, gated, np.sqrt(np.maximum(np.diag(self.cov)[:nv], 0.0)), 0, int(gated.sum())
+        h = u[rows].reshape(-1, nv + n_f)  # (3k, n)
+        r = residual[rows].reshape(-1)
+        variance = np.repeat(self.variance[rows], 3)
+        if n_c:
+            h = np.vstack([h, np.hstack([self._coupling, np.zeros((n_c, n_f))])])
+            r = np.concatenate([r, -(self._coupling @ self.model.difference(self._zero, self.q))])
+            variance = np.concatenate([variance, self._coupling_variance])
+        g = h @ p_zm.T  # cov(y, state) (3k + n_c, 3 nv + P_f)
+        s = g[:, np.r_[:nv, 3 * nv : 3 * nv + n_f]] @ h.T + np.diag(variance)
+        chol = np.linalg.cholesky(s)
+        white = np.linalg.solve(chol, np.column_stack([g, r]))  # L^-1 [G | r] (a small dense solve beats a triangular call's overhead here)
+        white_g, white_r = white[:, :-1], white[:, -1]
+        dz = white_g.T @ white_r  # K r = G' S^-1 r
+        x = 3 * nv
+        wx, wp = white_g[:, :x], white_g[:, x:]
+        self.cov -= wx.T @ wx
+        self.cov = 0.5 * (self.cov + self.cov.T)
+        self.cross -= wx.T @ wp
+        if self.refine:
+            self.p_cov -= wp.T @ wp
+            self.p_cov = 0.5 * (self.p_cov + self.p_cov.T)
+        self.va += dz[nv:x]
+        self._dq[:] = dz[:nv]
+        self._dp = dz[x:]
+        self._nis = float(white_r @ white_r)
+        self._logdet = 2.0 * float(np.sum(np.log(np.diag(chol))))
+        return used, gated, np.sqrt(np.maximum(np.diag(self.cov)[:nv], 0.0)), int(rows.size), int(gated.sum())
+
+    def _apply(self, dq: Array) -> None:
+        super()._apply(dq)
+        if self.refine:
+            p = self.model.p.copy()
+            p[self.free] = np.clip(p[self.free] + self._dp, self._lower, self._upper)
+            self.model.set_params(p)
+
+    def _restart(self, t: float, frame: Array) -> Estimate:
+        """Restart by IK as JerkEKF does; the pose's dependence on p enters its covariance and C.
+
+        The IK pose moves with p as dq = -G dp, G = (J'WJ + I)^-1 J'W dh/dp: P_qq += G Σ G', C_q = -G Σ.
+        """
+        estimate = super()._restart(t, frame)
+        if estimate.reacquired:
+            nv = self.nv
+            positions, jac = self.model.kinematics(self.q)
+            seen = ~np.isnan(frame).any(axis=1)
+            w = np.repeat(1.0 / self.variance[seen], 3)
+            j = jac[seen].reshape(-1, nv)
+            jp = self.model.param_jacobian(positions)[seen][:, :, self.free].reshape(-1, len(self.free))
+            gain = np.linalg.solve(j.T @ (w[:, None] * j) + np.eye(nv), j.T @ (w[:, None] * jp))  # (nv, P_f)
+            self.cross[:] = 0.0
+            self.cross[:nv] = -gain @ self.p_cov
+            self.cov[:nv, :nv] += gain @ self.p_cov @ gain.T
+            self._q_std = np.sqrt(np.diag(self.cov)[:nv])
+            estimate = estimate._replace(q_std=self._q_std.copy())
+        return estimate
+
+
+@dataclass(frozen=True)
+class Refined:
+    """What `refine_parameters` found on a recording.
+
+    Attributes:
+        model: The model with the refined parameters and their covariance.
+        params: Parameters (P,).
+        covariance: Their posterior covariance (P, P).
+        passes: Passes over the recording.
+    """
+
+    model: MarkerModel
+    params: Array
+    covariance: Array
+    passes: int
+
+
+def refine_parameters(
+    model: MarkerModel,
+    times: npt.ArrayLike,
+    markers: npt.ArrayLike,
+    covariance: npt.ArrayLike | None = None,
+    passes: int = 2,
+    **options,
+) -> Refined:
+    """Estimate the model's parameters from a whole recording with the parameter-augmented filter.
+
+    Each pass runs `ParameterEKF(refine=True)` over every frame from the prior covariance; the
+    next pass starts from the previous pass's estimate (its linearisation point; the prior's
+    covariance is kept, which is wide against what a recording tells). The estimate at the end of
+    the last pass uses every frame.
+
+    Args:
+        model: Its `p` is the start; `covariance` (default `parameter_covariance(model)`) the prior's.
+        times: Frame times (T,) [s], increasing.
+        markers: Frames (T, M, 3) [m] in the model's marker order, NaN = missing.
+        passes: Passes over the recording (2: the second re-linearised at the first's estimate).
+        **options: As `JerkEKF` (e.g. `jerk_psd` tuned to the recording).
+    """
+    times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
+    prior = parameter_covariance(model) if covariance is None else np.asarray(covariance, dtype=float)
+    current = model
+    ekf = None
+    for _ in range(max(1, passes)):
+        ekf = ParameterEKF(current, prior, refine=True, **options)
+        for t, frame in zip(times, markers):
+            ekf.step(t, frame)
+        if not ekf.initialized:
+            raise TrackingError("the recording has no frame with markers: nothing to refine the model from")
+        current = model.with_params(ekf.params)
+    cov = ekf.params_covariance
+    return Refined(model.with_params(ekf.params, covariance=cov), ekf.params, cov, max(1, passes))
