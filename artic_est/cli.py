@@ -221,9 +221,9 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
          "maximum likelihood over its first 20 s)")
     flag("--refine", action=argparse.BooleanOptionalAction, default=None,
          help="also refine the model's parameters from the markers (the calibration's covariance as their prior; on a file: "
-         "from its first 20 s, then tracked with them). Default: on for a file when the model is a calibrated YAML, off live")
-    flag("--no-consider", action="store_true", help="ignore a calibrated YAML's parameter covariance (default: the filter "
-         "carries it, so the stds include what the calibration left uncertain)")
+         "from its first 20 s, then tracked with them; experimental, see the README). Default off")
+    flag("--consider", action="store_true", help="carry a calibrated YAML's parameter covariance into the filter, so the "
+         "stds include what the calibration left uncertain (Schmidt-Kalman; about 10x the plain filter's cost)")
     add_live_arguments(parser)
 
 
@@ -290,8 +290,7 @@ def run_track(args: argparse.Namespace) -> int:
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
     with Viewers(args, model) as viewers:
         filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate,
-                                             refine=bool(args.refine) if args.refine is not None else model.param_covariance is not None,
-                                             consider=model.param_covariance is not None and not args.no_consider)
+                                             refine=bool(args.refine), consider=args.consider and model.param_covariance is not None)
     result = smoothed if smoothed is not None else filtered
     errors = None if truth is None else tracking_errors(model, result, truth.time, truth.q)
     print_track_summary(model, result, errors)
@@ -431,7 +430,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     stop = threading.Event()
     warm_up, zero = JerkEKF(model), model.positions(model.neutral())
     warm_up.step(0.0, zero), warm_up.step(1e-3, zero)  # load the compiled kernels before the first datagram
-    consider = model.param_covariance is not None and not args.no_consider
+    consider = model.param_covariance is not None and args.consider
     ekf = make_filter(model, consider=consider, refine=bool(args.refine))
     nv = model.nv
     with StopOnSignals(stop), UdpSource(args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop) as source:

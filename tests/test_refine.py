@@ -1,0 +1,154 @@
+"""The calibration's uncertainty in the filter: ParameterEKF (consider / refine), the calibrated YAML's covariance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from artic_est.calibration import calibrate
+from artic_est.errors import ConfigError
+from artic_est.ekf import JerkEKF
+from artic_est.identifiability import frame_information, identifiable_covariance, spanning_poses
+from artic_est.io import write_calibrated_yaml
+from artic_est.model import MarkerModel
+from artic_est.refine import ParameterEKF, refine_parameters
+from artic_est.sources import simulate
+from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd
+
+from conftest import INDEX_FINGER, assert_close
+
+
+def subject(model: MarkerModel, seed: int = 3) -> np.ndarray:
+    """A finger 12 % longer than the config, offsets ~3 mm off, the base a few mm off — in what markers can tell.
+
+    The directions the markers cannot tell (`check` names them) are conventions of the config (the
+    zero pose): a subject differing there is the same subject with other zero angles, so the
+    difference is taken out of them (whitened by the prior, as calibration sees it).
+    """
+    rng = np.random.default_rng(seed)
+    prm = model.params
+    delta = np.zeros(len(model.p))
+    delta[prm.segments] = 0.12 * model.p[prm.segments]
+    delta[prm.offsets] = rng.normal(0.0, 0.003, prm.offsets.stop - prm.offsets.start)
+    delta[0:3] = rng.normal(0.0, 0.004, 3)
+    information = frame_information(model, model.p, spanning_poses(model, 200))
+    keep = identifiable_covariance(model, information, prior_only=True)  # S V V' S over the told directions
+    std = np.where(prm.std > 0, prm.std, 1.0)
+    return model.p + keep @ (delta / std**2)
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+@pytest.fixture(scope="module")
+def scenario(finger):
+    """Calibrated from 200 frames of one recording; a different recording to track, with its truth."""
+    truth = subject(finger)
+    rom, _ = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=11, params=truth)
+    result = calibrate(finger, rom.markers, frames=200)
+    trial, trial_truth = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=12, params=truth)
+    return truth, result, trial, trial_truth
+
+
+def score(model: MarkerModel, data, truth, **options) -> tuple[np.ndarray, np.ndarray]:
+    """RMSE (nv,) [rad] and 2σ coverage (nv,) after 0.5 s, the jerk model tuned as `track` does."""
+    tuned, _ = tune_jerk_psd(model, data)
+    track, _ = track_recording(tuned, data, **options)
+    errors = tracking_errors(tuned, track, truth.time, truth.q)[240:]
+    return np.sqrt(np.mean(errors**2, axis=0)), np.mean(np.abs(errors) <= 2.0 * track.q_std[240:], axis=0)
+
+
+def test_consider_filter_with_a_known_model_is_the_plain_filter(finger):
+    """Parameters known to 1 nm: the dense [q | p] update equals the plain filter's information-form one."""
+    data, _ = simulate(finger, seconds=1.0, rate=480.0, noise=0.003, occlusion=0.2, outliers=0.01, seed=4)
+    plain = JerkEKF(finger)
+    known = ParameterEKF(finger, covariance=1e-18 * np.eye(len(finger.p)))
+    for t, frame in zip(data.times, data.markers):
+        a, b = plain.step(t, frame), known.step(t, frame)
+        assert_close(b.q, a.q, atol=1e-6)
+        assert_close(b.q_std, a.q_std, atol=1e-6, rtol=1e-4)
+        assert np.array_equal(a.used, b.used) and np.array_equal(a.gated, b.gated)
+
+
+def test_the_filter_does_not_change_the_callers_model(scenario):
+    _, result, trial, _ = scenario
+    before = result.model.p.copy()
+    ekf = ParameterEKF(result.model, refine=True)
+    for t, frame in zip(trial.times[:200], trial.markers[:200]):
+        ekf.step(t, frame)
+    assert_close(result.model.p, before, atol=0.0)
+    assert np.max(np.abs(ekf.params - before)) > 1e-5  # its own copy moved
+
+
+def test_consider_widens_the_stds_towards_the_calibrations_error(scenario):
+    """Carrying the calibration's covariance: more coverage than the filter that takes the model as exact.
+
+    (Measured here: the plain filter's 2σ coverage falls to ~0.5 on some joint; carried, the
+    coverage rises but not yet to 0.85 on every joint: see README "Calibration uncertainty".)
+    """
+    _, result, trial, trial_truth = scenario
+    _, plain = score(result.model, trial, trial_truth, consider=False)
+    _, carried = score(result.model, trial, trial_truth, consider=True)
+    assert plain.min() < 0.85  # the calibration's error as a bias the filter's σ leaves out
+    assert carried.mean() > plain.mean() + 0.05
+
+
+def test_refine_keeps_a_right_model_right(finger):
+    """The quick-start case (the config is the subject): calibrated from 200 frames of one recording,
+    refined and tracked on another, within 1.75x the true model's RMSE, 2σ coverage >= 0.85."""
+    rom, _ = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=21)
+    result = calibrate(finger, rom.markers, frames=200)
+    trial, truth = simulate(finger, seconds=8.0, rate=480.0, noise=0.003, occlusion=0.1, seed=22)
+    ideal, _ = score(finger, trial, truth)
+    refined, coverage = score(result.model, trial, truth, refine=True)
+    assert np.all(refined <= 1.75 * ideal + np.radians(0.2)), np.degrees([refined, ideal])  # measured 1.0-1.6x
+    assert coverage.min() >= 0.85
+
+
+def test_calibration_reports_its_starting_values_and_the_markers_noise(finger):
+    truth = subject(finger)
+    noise = np.array([0.002, 0.002, 0.004, 0.004, 0.002, 0.004, 0.003])
+    data, _ = simulate(finger, seconds=4.0, rate=480.0, noise=0.0, seed=5, params=truth)
+    rng = np.random.default_rng(6)
+    markers = data.markers + rng.normal(0.0, 1.0, data.markers.shape) * noise[None, :, None]
+    result = calibrate(finger, markers, frames=200)
+    assert_close(result.initial, finger.p, atol=0.0)  # not the calibrated values
+    assert np.max(np.abs(result.params - result.initial)) > 1e-3
+    assert_close(result.marker_std_m, noise, rtol=0.35)  # measured within 6-31 %
+    assert_close(result.model.marker_std, np.maximum(result.marker_std_m, 0.5 * 0.003), rtol=1e-12)
+
+
+def test_covariance_keeps_only_what_the_markers_tell(scenario):
+    """The index finger's two prior-decided directions carry no variance into the filter."""
+    _, result, _, _ = scenario
+    cov = result.model.param_covariance
+    eigenvalues = np.linalg.eigvalsh(cov)
+    assert np.sum(eigenvalues < 1e-12 * eigenvalues.max()) == 2
+    assert np.min(eigenvalues) > -1e-12 * eigenvalues.max()
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda c: c["covariance"][0].__setitem__(1, c["covariance"][0][1] + 1e-3), "not symmetric"),
+        (lambda c: c["covariance"].__setitem__(0, [-1.0] + c["covariance"][0][1:]), "not positive semi-definite"),
+        (lambda c: c["covariance"].pop(), "list of rows"),
+        (lambda c: c["parameter_names"].__setitem__(0, "pip_flex.lenght"), "not a parameter of this model"),
+        (lambda c: c.pop("parameter_names"), "calibration.parameter_names"),
+    ],
+    ids=["asymmetric", "indefinite", "wrong shape", "unknown name", "no names"],
+)
+def test_a_bad_covariance_is_refused_in_one_line(scenario, finger, tmp_path, edit, message):
+    _, result, _, _ = scenario
+    path = tmp_path / "calib.yaml"
+    write_calibrated_yaml(path, result, finger.config)
+    data = yaml.safe_load(path.read_text())
+    edit(data["calibration"])
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as err:
+        MarkerModel.from_yaml(path)
+    text = str(err.value)
+    assert message in text and str(path) in text and "\n" not in text
