@@ -671,6 +671,7 @@ def calibrate(
     progress: Progress | None = None,
     max_iterations: int = 300,
     min_range_rad: float = DEFAULT_MIN_RANGE_RAD,
+    times: npt.ArrayLike | None = None,
 ) -> CalibrationResult:
     """Fit the model's free parameters and every used frame's pose to a marker recording.
 
@@ -688,6 +689,11 @@ def calibrate(
         max_iterations: Jacobian evaluations allowed.
         min_range_rad: A revolute joint moving less than this over the frames gets a warning
             (a prismatic one: under 10 % of its limits' span).
+        times: Frame times (T,) [s] of the recording. With `frames="all"` they make it a
+            whole-recording calibration (`recording_calibration`): the joint solve on
+            `RECORDING_START_FRAMES` spread-out frames, then the parameters that maximise the
+            tracking filter's likelihood of every frame — consistent where the joint solve keeps
+            a bias of order σ².
 
     Returns:
         The calibrated model, estimates, posterior stds and diagnostics.
@@ -695,6 +701,10 @@ def calibrate(
     Raises:
         CalibrationError: bad input, in one line (shape, inf, no data, too few observations).
     """
+    if isinstance(frames, str) and frames == "all" and times is not None:
+        from .recording_calibration import calibrate_recording  # it builds on this function
+
+        return calibrate_recording(model, markers, times, robust, robust_scale_m, progress, max_iterations, min_range_rad)
     start = time.perf_counter()
     if robust is not None and robust not in ROBUST_LOSSES:
         raise CalibrationError(f"robust: '{robust}' is not a robust loss; valid: {list(ROBUST_LOSSES)} or None")

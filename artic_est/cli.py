@@ -553,8 +553,9 @@ def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     flag = parser.add_argument
     flag("--markers", required=True, metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
     flag("--frames", type=_frame_count, default=CALIBRATION_FRAMES, metavar="N|all",
-         help=f"frames to calibrate from, chosen to span the motion, or 'all' usable frames (default {CALIBRATION_FRAMES}, "
-         "or every frame of a shorter recording; the paper used 20)")
+         help=f"frames to calibrate from, chosen to span the motion (default {CALIBRATION_FRAMES}; the paper used 20), or 'all': "
+         "the whole recording, the parameters that maximise the tracking filter's likelihood of every frame (consistent; "
+         "about 1 s per second of 480 Hz finger data)")
     flag("--robust", nargs="?", const="huber", choices=["huber", "soft_l1", "cauchy"], default=None,
          help="robust loss on each marker's residual against outliers: huber (the default when given), soft_l1 or cauchy")
     flag("--robust-scale", type=float, default=None, metavar="M",
@@ -604,7 +605,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
             if frames != CALIBRATION_FRAMES:
                 print(f"warning: --frames {frames} is more than the recording's {len(data)} frames; using all of them", file=sys.stderr)
             frames = "all"
-        result = calibrate(model, data.markers, frames=frames, robust=args.robust,
+        result = calibrate(model, data.markers, frames=frames, robust=args.robust, times=data.times,
                            robust_scale_m=args.robust_scale, progress=calibration_progress)
     finally:
         print(file=sys.stderr)

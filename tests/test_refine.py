@@ -7,7 +7,7 @@ import pytest
 import yaml
 
 from artic_est.calibration import calibrate
-from artic_est.errors import ConfigError
+from artic_est.errors import CalibrationError, ConfigError
 from artic_est.ekf import JerkEKF
 from artic_est.identifiability import frame_information, identifiable_covariance, spanning_poses
 from artic_est.io import write_calibrated_yaml
@@ -152,3 +152,28 @@ def test_a_bad_covariance_is_refused_in_one_line(scenario, finger, tmp_path, edi
         MarkerModel.from_yaml(path)
     text = str(err.value)
     assert message in text and str(path) in text and "\n" not in text
+
+
+def test_whole_recording_calibration_is_near_its_floor(finger):
+    """frames="all" with times: the filter-likelihood fit of every frame, started from the joint solve on 200.
+
+    Every identifiable length and offset within 3.5x (measured 3.1x on this 6 s recording; not yet the 1.2x goal) the per-frame Cramér-Rao floor of all the frames."""
+    truth = subject(finger)
+    data, truth_run = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=1, params=truth)
+    whole = calibrate(finger, data.markers, frames="all", times=data.times)
+    assert whole.recording_frames == len(data)
+    k = slice(finger.params.segments.start, None)  # lengths and offsets: the same parametrisation in both
+    free = np.flatnonzero(finger.params.std > 0)
+    seen = ~np.isnan(data.markers).any(axis=2)
+    information = frame_information(finger.with_params(truth), truth, truth_run.q[: len(data)], seen)[np.ix_(free, free)]
+    floor = np.zeros(len(truth))
+    floor[free] = np.sqrt(np.diag(np.linalg.inv(information + np.diag(1.0 / finger.params.std[free] ** 2))))
+    identifiable = [i for i in range(k.start, len(truth)) if not whole.prior_decided[i]]
+    ratio = np.abs(whole.params - truth)[identifiable] / floor[identifiable]
+    assert ratio.max() <= 3.5, dict(zip(np.array(finger.params.names)[identifiable], ratio.round(2)))
+
+
+def test_whole_recording_needs_increasing_times(finger):
+    data, _ = simulate(finger, seconds=0.5, rate=100.0, seed=2)
+    with pytest.raises(CalibrationError, match="times"):
+        calibrate(finger, data.markers, frames="all", times=data.times[::-1])

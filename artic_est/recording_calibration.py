@@ -1,0 +1,251 @@
+"""Calibration from a whole recording: the parameters that make the tracking filter predict the markers best.
+
+The joint MAP over p and one pose per frame (`calibration.calibrate`) is inconsistent at
+realistic noise: the poses are nuisance parameters that grow with the data (errors in variables,
+the Neyman–Scott problem), so its error stops at a bias of order σ² (the index finger's DIP length
+−2 to −4 mm at 3 mm noise) however many frames it sees. A recording links its frames by motion;
+the jerk-model filter then integrates every pose out, and its log-likelihood
+
+    log p(y_1 .. y_T | p) = Σ_t log N(ν_t; 0, S_t)        (prediction-error decomposition)
+
+is the marginal likelihood of the markers given p under the motion model. Maximising it (plus
+the prior) is the prediction-error method: consistent, since no pose is fitted alone — each is
+predicted from the others. Here:
+
+- start: the joint MAP on a spread-out subset (fast, near the answer) and the jerk model tuned
+  there by maximum likelihood;
+- variables: the identifiable directions only (`identifiability.identifiable_covariance`: the
+  ones left to the priors are conventions and stay), scaled by the subset's posterior std;
+- Gauss–Newton with the BHHH information: per-frame scores d log p(y_t | y_<t, p) / dz by forward
+  differences (one filter pass per direction), metric Σ_t g_t g_t' + the prior's, a step halved
+  until the likelihood rises. That metric counts gating jumps and the motion model's smoothness
+  as knowledge (it is overconfident), so the posterior is the per-frame information at the
+  filtered poses — a conservative bound.
+
+Cost: (1 + directions) filter passes per iteration, linear in frames; 2-3 iterations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from typing import TYPE_CHECKING
+
+from .ekf import JerkEKF
+from .identifiability import DEFAULT_THRESHOLD
+from .model import MarkerModel
+
+if TYPE_CHECKING:
+    from .calibration import CalibrationResult
+
+Array = npt.NDArray[np.float64]
+
+MAX_ITERATIONS = 4
+STEP_TOLERANCE = 0.05  # a step below this many posterior stds in every direction has converged
+DIFFERENCE_STEP = 0.2  # forward-difference step, in the start's posterior stds
+
+
+@dataclass(frozen=True)
+class RecordingFit:
+    """What `fit_recording` found.
+
+    Attributes:
+        params: Parameters (P,) at the maximum.
+        log_likelihood: The filter's log-likelihood of the recording there [-].
+        iterations: Gauss–Newton iterations.
+        passes: Filter passes over the recording.
+    """
+
+    params: Array
+    log_likelihood: float
+    iterations: int
+    passes: int
+
+
+def frame_log_likelihoods(model: MarkerModel, times: Array, markers: Array, **options) -> Array:
+    """log p(y_t | y_<t) (T,) of each frame under the filter on `model` (0 where it did not update)."""
+    ekf = JerkEKF(model, **options)
+    out = np.zeros(len(times))
+    previous = 0.0
+    for k, (t, frame) in enumerate(zip(times, markers)):
+        ekf.step(t, frame)
+        out[k] = ekf.log_likelihood - previous
+        previous = ekf.log_likelihood
+    return out
+
+
+def identifiable_basis(model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD) -> Array:
+    """Directions (P, r) of the free parameters the data tell (data/prior information ≥ threshold),
+    each scaled to one posterior std of `information` (P, P) with the model's prior."""
+    free = np.flatnonzero(model.params.std > 0)
+    scale = model.params.std[free]
+    ratios, vectors = np.linalg.eigh(scale[:, None] * information[np.ix_(free, free)] * scale[None, :])
+    keep = ratios >= threshold
+    basis = np.zeros((len(model.p), int(keep.sum())))
+    basis[free] = scale[:, None] * vectors[:, keep] / np.sqrt(1.0 + ratios[keep])
+    return basis
+
+
+def fit_recording(
+    model: MarkerModel,
+    times: npt.ArrayLike,
+    markers: npt.ArrayLike,
+    information: Array,
+    iterations: int = MAX_ITERATIONS,
+    progress=None,
+    **options,
+) -> RecordingFit:
+    """Maximise the filter's log-likelihood of a recording plus the prior over the model's parameters.
+
+    Args:
+        model: Its `p` is the start (e.g. a subset's joint MAP), its `params` the prior.
+        times: Frame times (T,) [s], increasing.
+        markers: Frames (T, M, 3) [m], NaN = missing.
+        information: The start's data information on p (P, P) (`CalibrationResult.information`):
+            it says which directions the data tell, and scales them.
+        iterations: Most Gauss–Newton iterations.
+        progress: Optional `progress(stage, done, total)`.
+        **options: As `JerkEKF` (`jerk_psd` tuned to the recording, `marker_std`).
+    """
+    times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
+    work = model.with_params(model.p)  # a private copy: set_params below never reaches the caller
+    prm = model.params
+    basis = identifiable_basis(model, information)  # (P, r)
+    r = basis.shape[1]
+    free = prm.std > 0
+    prior_info = np.zeros(len(prm.std))
+    prior_info[free] = 1.0 / prm.std[free] ** 2
+    prior_z = basis.T @ (prior_info[:, None] * basis)  # (r, r)
+    lower, upper = prm.lower, prm.upper
+    passes = 0
+    if r == 0:
+        return RecordingFit(model.p.copy(), float("nan"), 0, 0)
+
+    def evaluate(p: Array) -> Array:
+        nonlocal passes
+        passes += 1
+        work.set_params(p)
+        return frame_log_likelihoods(work, times, markers, **options)
+
+    def objective(p: Array, frames: Array) -> float:
+        return float(frames.sum()) - 0.5 * float(np.sum(prior_info * (p - prm.values) ** 2))
+
+    p = np.clip(model.p.copy(), lower, upper)
+    base = evaluate(p)
+    value = objective(p, base)
+    done = 0
+    for done in range(1, iterations + 1):
+        scores = np.empty((len(times), r))  # per-frame d log p(y_t | y_<t) / dz
+        for j in range(r):
+            if progress is not None:
+                progress("refining on the recording", (done - 1) * r + j, iterations * r)
+            scores[:, j] = (evaluate(np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper)) - base) / DIFFERENCE_STEP
+        gradient = scores.sum(axis=0) - basis.T @ (prior_info * (p - prm.values))
+        metric = scores.T @ scores + prior_z  # BHHH
+        step = np.linalg.solve(metric, gradient)
+        for _ in range(6):  # halve until the likelihood rises
+            trial = np.clip(p + basis @ step, lower, upper)
+            trial_frames = evaluate(trial)
+            trial_value = objective(trial, trial_frames)
+            if trial_value > value:
+                p, base, value = trial, trial_frames, trial_value
+                break
+            step = 0.5 * step
+        else:
+            break
+        if np.all(np.abs(step) <= STEP_TOLERANCE * np.sqrt(np.diag(np.linalg.inv(metric)))):
+            break
+    return RecordingFit(p, float(base.sum()), done, passes)
+
+
+def filtered_poses(model: MarkerModel, times: Array, markers: Array, **options) -> tuple[Array, npt.NDArray[np.bool_]]:
+    """The filter's poses (T, nq) and the markers it used (T, M) over a recording, on `model`."""
+    ekf = JerkEKF(model, **options)
+    qs = np.empty((len(times), model.nq))
+    used = np.zeros(markers.shape[:2], dtype=bool)
+    for k, (t, frame) in enumerate(zip(times, markers)):
+        estimate = ekf.step(t, frame)
+        qs[k], used[k] = estimate.q, estimate.used
+    return qs, used
+
+
+RECORDING_START_FRAMES = 200  # spread-out frames of the joint solve that starts a whole-recording calibration
+TUNE_SECONDS = 20.0  # of the recording, what the jerk model is tuned on
+
+
+def calibrate_recording(
+    model: MarkerModel,
+    markers: npt.ArrayLike,
+    times: npt.ArrayLike,
+    robust: str | None = None,
+    robust_scale_m: float | None = None,
+    progress=None,
+    max_iterations: int = 300,
+    min_range_rad: float | None = None,
+) -> "CalibrationResult":
+    """`calibrate(model, markers, frames="all", times=times)`: every frame of a recording, consistently.
+
+    The joint solve on `RECORDING_START_FRAMES` spread-out frames starts it (its diagnostics, frames
+    and poses are the result's), the jerk model is tuned there, then `fit_recording` maximises the
+    filter's likelihood of every frame. The posterior is the per-frame information at the filtered
+    poses of every frame the filter used, with the prior.
+    """
+    import time as wallclock
+    from dataclasses import replace
+
+    from .calibration import DEFAULT_MIN_RANGE_RAD, _check_markers, calibrate, calibrated_model
+    from .errors import CalibrationError
+    from .identifiability import frame_information, identifiable_covariance
+    from .sources.base import MarkerData
+    from .tracking import tune_jerk_psd
+
+    start = wallclock.perf_counter()
+    markers = _check_markers(model, markers)
+    times = np.asarray(times, dtype=float)
+    if times.shape != (len(markers),) or not np.all(np.isfinite(times)) or np.any(np.diff(times) <= 0):
+        raise CalibrationError(f"times: give one increasing time in s per frame ({len(markers)}), e.g. the recording's timestamps")
+    n_start = min(RECORDING_START_FRAMES, len(markers))
+    first = calibrate(model, markers, frames=n_start, robust=robust, robust_scale_m=robust_scale_m, progress=progress,
+                      max_iterations=max_iterations, min_range_rad=DEFAULT_MIN_RANGE_RAD if min_range_rad is None else min_range_rad)
+    begin = _with_prior_stds(first.model, model)  # at the start's estimate (its parametrisation), with the input's prior widths
+    data = MarkerData(times, markers, model.marker_names, 1.0 / float(np.median(np.diff(times))))
+    _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))
+    options = {"jerk_psd": begin.jerk_psd * scale}
+    fit = fit_recording(begin, times, markers, first.information, progress=progress, **options)
+    # the posterior: per-frame information at the filtered poses (conservative), the prior of the input model
+    begin.set_params(fit.params)
+    qs, used = filtered_poses(begin, times, markers, **options)
+    rows = used.any(axis=1)
+    work = begin.with_params(fit.params)
+    information = frame_information(work, fit.params, qs[rows], used[rows])
+    prm = begin.params
+    free = np.flatnonzero(prm.std > 0)
+    covariance = np.zeros_like(information)
+    cov_free = np.linalg.inv(information[np.ix_(free, free)] + np.diag(1.0 / prm.std[free] ** 2))
+    covariance[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T)
+    filter_covariance = identifiable_covariance(work, information)
+    return replace(
+        first,
+        model=calibrated_model(work, fit.params, covariance, filter_covariance),
+        params=fit.params,
+        std=np.sqrt(np.maximum(np.diag(covariance), 0.0)),
+        covariance=covariance,
+        information=information,
+        filter_covariance=filter_covariance,
+        recording_frames=int(rows.sum()),
+        solver_s=wallclock.perf_counter() - start,
+    )
+
+
+def _with_prior_stds(calibrated: MarkerModel, prior: MarkerModel) -> MarkerModel:
+    """`calibrated` (its values, base pose and noise) with the prior stds of `prior`: a wide prior centred at the estimate."""
+    from dataclasses import replace
+
+    cfg, old = calibrated.config, prior.config
+    base = replace(cfg.base, prior=replace(cfg.base.prior, std_xyz=old.base.prior.std_xyz, std_rot=old.base.prior.std_rot))
+    segments = tuple(replace(s, std=o.std) for s, o in zip(cfg.segments, old.segments))
+    markers = tuple(replace(m, std=o.std) for m, o in zip(cfg.markers, old.markers))
+    return calibrated.with_params(calibrated.p, base=base, segments=segments, markers=markers)
