@@ -552,10 +552,10 @@ def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
     flag = parser.add_argument
     flag("--markers", required=True, metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
-    flag("--frames", type=_frame_count, default=CALIBRATION_FRAMES, metavar="N|all",
-         help=f"frames to calibrate from, chosen to span the motion (default {CALIBRATION_FRAMES}; the paper used 20), or 'all': "
-         "the whole recording, the parameters that maximise the tracking filter's likelihood of every frame (consistent; "
-         "about 1 s per second of 480 Hz finger data)")
+    flag("--frames", type=_frame_count, default=None, metavar="N|all",
+         help="'all' (the default): the whole recording, the parameters that maximise the tracking filter's likelihood of "
+         f"every frame (consistent; about 1 s per second of 480 Hz finger data; by default the first {DEFAULT_CALIBRATION_S:g} s "
+         "of a longer recording); or N frames chosen to span the motion, solved jointly with their poses (the paper: 20)")
     flag("--robust", nargs="?", const="huber", choices=["huber", "soft_l1", "cauchy"], default=None,
          help="robust loss on each marker's residual against outliers: huber (the default when given), soft_l1 or cauchy")
     flag("--robust-scale", type=float, default=None, metavar="M",
@@ -564,7 +564,7 @@ def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--plot", metavar="FIG", help="figure (.png .pdf .svg) of the calibrated parameters with their stds")
 
 
-CALIBRATION_FRAMES = 200  # the lengths reach their Cramér-Rao floor's plateau there, in about a second
+DEFAULT_CALIBRATION_S = 60.0  # without --frames: the whole recording up to this long [s]
 
 
 def _frame_count(text: str) -> int | str:
@@ -601,9 +601,14 @@ def run_calibrate(args: argparse.Namespace) -> int:
     check_scale(data, model.size_m, args.markers)
     try:
         frames = args.frames
-        if isinstance(frames, int) and frames > len(data):
-            if frames != CALIBRATION_FRAMES:
-                print(f"warning: --frames {frames} is more than the recording's {len(data)} frames; using all of them", file=sys.stderr)
+        if frames is None:
+            frames = "all"
+            if data.times[-1] - data.times[0] > DEFAULT_CALIBRATION_S:
+                print(f"calibrating from the first {DEFAULT_CALIBRATION_S:g} s of {data.times[-1] - data.times[0]:.0f} s "
+                      "(--frames all for every frame)", file=sys.stderr)
+                data = data.head(DEFAULT_CALIBRATION_S)
+        elif isinstance(frames, int) and frames > len(data):
+            print(f"warning: --frames {frames} is more than the recording's {len(data)} frames; using all of them", file=sys.stderr)
             frames = "all"
         result = calibrate(model, data.markers, frames=frames, robust=args.robust, times=data.times,
                            robust_scale_m=args.robust_scale, progress=calibration_progress)

@@ -187,3 +187,21 @@ def identifiable_covariance(model: MarkerModel, information: Array, threshold: f
     cov = (v * shrink) @ v.T
     out[np.ix_(free, free)] = 0.5 * (cov + cov.T)
     return out
+
+
+def told_part(model: MarkerModel, delta: npt.ArrayLike, qs: Array | None = None) -> Array:
+    """A parameter change delta (P,) without its components along the directions markers cannot tell.
+
+    Those directions are conventions of the config (where the zero pose puts a lone marker, the
+    base about an axis nothing sees): a subject that differs from the config only there is the
+    same subject with other zero angles. The projection is the prior-whitened one calibration sees,
+    at poses qs (default `spanning_poses` over the limits). Held parameters keep their change.
+    """
+    delta = np.asarray(delta, dtype=float)
+    qs = spanning_poses(model, 200) if qs is None else qs
+    keep = identifiable_covariance(model, frame_information(model, model.p, qs), prior_only=True)  # S V V' S
+    std = model.params.std
+    free = std > 0
+    out = delta.copy()
+    out[free] = (keep @ np.where(free, delta / np.where(free, std, 1.0) ** 2, 0.0))[free]
+    return out

@@ -16,11 +16,10 @@ predicted from the others. Here:
   there by maximum likelihood;
 - variables: the identifiable directions only (`identifiability.identifiable_covariance`: the
   ones left to the priors are conventions and stay), scaled by the subset's posterior std;
-- Gauss–Newton with the BHHH information: per-frame scores d log p(y_t | y_<t, p) / dz by forward
-  differences (one filter pass per direction), metric Σ_t g_t g_t' + the prior's, a step halved
-  until the likelihood rises. That metric counts gating jumps and the motion model's smoothness
-  as knowledge (it is overconfident), so the posterior is the per-frame information at the
-  filtered poses — a conservative bound.
+- Gauss–Newton on the filter's whitened innovations (the prediction-error method): their
+  Jacobian by forward differences (one filter pass per direction), a step halved until the
+  likelihood rises. The posterior is the per-frame information at the filtered poses with the
+  prior — a conservative bound (the motion model tells more).
 
 Cost: (1 + directions) filter passes per iteration, linear in frames; 2-3 iterations.
 """
@@ -43,7 +42,7 @@ if TYPE_CHECKING:
 
 Array = npt.NDArray[np.float64]
 
-MAX_ITERATIONS = 4
+MAX_ITERATIONS = 5  # a chord iteration costs one or two filter passes
 STEP_TOLERANCE = 0.05  # a step below this many posterior stds in every direction has converged
 DIFFERENCE_STEP = 0.2  # forward-difference step, in the start's posterior stds
 
@@ -89,6 +88,63 @@ def identifiable_basis(model: MarkerModel, information: Array, threshold: float 
     return basis
 
 
+class _InnovationEKF(JerkEKF):
+    """A JerkEKF that keeps each frame's predicted marker positions (and, asked, what whitens its innovation)."""
+
+    def __init__(self, model: MarkerModel, n_frames: int, keep_whitening: bool, **options) -> None:
+        super().__init__(model, **options)
+        self.frame = -1
+        self.predicted = np.full((n_frames, model.n_markers, 3), np.nan)
+        self.keep_whitening = keep_whitening
+        if keep_whitening:
+            self.p_qq = np.zeros((n_frames, self.nv, self.nv))
+            self.jacobians = np.zeros((n_frames, model.n_markers, 3, self.nv))
+            self.used = np.zeros((n_frames, model.n_markers), dtype=bool)
+
+    def _measure(self, t: float, frame: Array):
+        positions, jac = self.model.kinematics(self.q)
+        self.predicted[self.frame] = positions
+        if self.keep_whitening:
+            self.p_qq[self.frame] = self.cov[: self.nv, : self.nv]
+            self.jacobians[self.frame] = jac
+        out = super()._measure(t, frame)
+        if self.keep_whitening:
+            self.used[self.frame] = out[0]
+        return out
+
+
+def _run(model: MarkerModel, times: Array, markers: Array, keep_whitening: bool, **options) -> _InnovationEKF:
+    ekf = _InnovationEKF(model, len(times), keep_whitening, **options)
+    for k, (t, frame) in enumerate(zip(times, markers)):
+        ekf.frame = k
+        ekf.step(t, frame)
+    return ekf
+
+
+class _Whitening:
+    """Each updated frame's innovation y - h(q_pred) on its used markers, whitened by its S = H P H' + R (as the base run had them)."""
+
+    def __init__(self, run: _InnovationEKF, markers: Array) -> None:
+        self.frames, self.rows, self.inverse_roots = [], [], []
+        variance = run.variance
+        for k in np.flatnonzero(run.used.any(axis=1) & ~np.isnan(run.predicted[:, 0, 0])):
+            used = np.flatnonzero(run.used[k])
+            h = run.jacobians[k, used].reshape(-1, run.nv)
+            s = h @ run.p_qq[k] @ h.T + np.diag(np.repeat(variance[used], 3))
+            self.frames.append(k)
+            self.rows.append(used)
+            self.inverse_roots.append(np.linalg.inv(np.linalg.cholesky(s)))
+        self.markers = markers
+
+    def residuals(self, predicted: Array) -> Array:
+        """Whitened innovations (n_e,) of a run's predicted positions (T, M, 3) (0 where a run lost a frame)."""
+        out = []
+        for k, used, root in zip(self.frames, self.rows, self.inverse_roots):
+            nu = (self.markers[k, used] - predicted[k, used]).reshape(-1)
+            out.append(root @ np.nan_to_num(nu))
+        return np.concatenate(out) if out else np.zeros(0)
+
+
 def fit_recording(
     model: MarkerModel,
     times: npt.ArrayLike,
@@ -99,6 +155,12 @@ def fit_recording(
     **options,
 ) -> RecordingFit:
     """Maximise the filter's log-likelihood of a recording plus the prior over the model's parameters.
+
+    Gauss–Newton on the whitened innovations (the prediction-error method): the Jacobian by
+    forward differences of the innovations at the start (one filter pass per identifiable
+    direction, through the filter's own predictions; the start's whitening and used markers
+    held), then each iteration one pass for the innovations and a step halved until the filter's
+    log-likelihood plus the prior rises (the Jacobian kept: a chord method, a pass per iteration).
 
     Args:
         model: Its `p` is the start (e.g. a subset's joint MAP), its `params` the prior.
@@ -124,41 +186,47 @@ def fit_recording(
     if r == 0:
         return RecordingFit(model.p.copy(), float("nan"), 0, 0)
 
-    def evaluate(p: Array) -> Array:
+    def run(p: Array, keep_whitening: bool = False) -> _InnovationEKF:
         nonlocal passes
         passes += 1
         work.set_params(p)
-        return frame_log_likelihoods(work, times, markers, **options)
+        return _run(work, times, markers, keep_whitening, **options)
 
-    def objective(p: Array, frames: Array) -> float:
-        return float(frames.sum()) - 0.5 * float(np.sum(prior_info * (p - prm.values) ** 2))
+    def objective(p: Array, ekf: JerkEKF) -> float:
+        return ekf.log_likelihood - 0.5 * float(np.sum(prior_info * (p - prm.values) ** 2))
 
     p = np.clip(model.p.copy(), lower, upper)
-    base = evaluate(p)
+    base = run(p, keep_whitening=True)
     value = objective(p, base)
     done = 0
     for done in range(1, iterations + 1):
-        scores = np.empty((len(times), r))  # per-frame d log p(y_t | y_<t) / dz
-        for j in range(r):
-            if progress is not None:
-                progress("refining on the recording", (done - 1) * r + j, iterations * r)
-            scores[:, j] = (evaluate(np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper)) - base) / DIFFERENCE_STEP
-        gradient = scores.sum(axis=0) - basis.T @ (prior_info * (p - prm.values))
-        metric = scores.T @ scores + prior_z  # BHHH
-        step = np.linalg.solve(metric, gradient)
+        if done == 1:  # the Jacobian of the first iteration serves the next ones too (a chord method)
+            whitening = _Whitening(base, markers)
+            e = whitening.residuals(base.predicted)
+            jacobian = np.empty((len(e), r))
+            for j in range(r):
+                if progress is not None:
+                    progress("refining on the recording", j, r)
+                moved = run(np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper))
+                jacobian[:, j] = (whitening.residuals(moved.predicted) - e) / DIFFERENCE_STEP
+        else:
+            e = whitening.residuals(base.predicted)
+        gradient = jacobian.T @ e + basis.T @ (prior_info * (p - prm.values))  # of 1/2 |e|² + the prior's
+        metric = jacobian.T @ jacobian + prior_z
+        step = -np.linalg.solve(metric, gradient)
         for _ in range(6):  # halve until the likelihood rises
             trial = np.clip(p + basis @ step, lower, upper)
-            trial_frames = evaluate(trial)
-            trial_value = objective(trial, trial_frames)
+            trial_run = run(trial, keep_whitening=True)
+            trial_value = objective(trial, trial_run)
             if trial_value > value:
-                p, base, value = trial, trial_frames, trial_value
+                p, base, value = trial, trial_run, trial_value
                 break
             step = 0.5 * step
         else:
             break
         if np.all(np.abs(step) <= STEP_TOLERANCE * np.sqrt(np.diag(np.linalg.inv(metric)))):
             break
-    return RecordingFit(p, float(base.sum()), done, passes)
+    return RecordingFit(p, base.log_likelihood, done, passes)
 
 
 def filtered_poses(model: MarkerModel, times: Array, markers: Array, **options) -> tuple[Array, npt.NDArray[np.bool_]]:

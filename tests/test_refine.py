@@ -9,7 +9,7 @@ import yaml
 from artic_est.calibration import calibrate
 from artic_est.errors import CalibrationError, ConfigError
 from artic_est.ekf import JerkEKF
-from artic_est.identifiability import frame_information, identifiable_covariance, spanning_poses
+from artic_est.identifiability import frame_information, told_part
 from artic_est.io import write_calibrated_yaml
 from artic_est.model import MarkerModel
 from artic_est.refine import ParameterEKF, refine_parameters
@@ -32,10 +32,7 @@ def subject(model: MarkerModel, seed: int = 3) -> np.ndarray:
     delta[prm.segments] = 0.12 * model.p[prm.segments]
     delta[prm.offsets] = rng.normal(0.0, 0.003, prm.offsets.stop - prm.offsets.start)
     delta[0:3] = rng.normal(0.0, 0.004, 3)
-    information = frame_information(model, model.p, spanning_poses(model, 200))
-    keep = identifiable_covariance(model, information, prior_only=True)  # S V V' S over the told directions
-    std = np.where(prm.std > 0, prm.std, 1.0)
-    return model.p + keep @ (delta / std**2)
+    return model.p + told_part(model, delta)
 
 
 @pytest.fixture(scope="module")
@@ -157,7 +154,7 @@ def test_a_bad_covariance_is_refused_in_one_line(scenario, finger, tmp_path, edi
 def test_whole_recording_calibration_is_near_its_floor(finger):
     """frames="all" with times: the filter-likelihood fit of every frame, started from the joint solve on 200.
 
-    Every identifiable length and offset within 3.5x (measured 3.1x on this 6 s recording; not yet the 1.2x goal) the per-frame Cramér-Rao floor of all the frames."""
+    Every identifiable length and offset within 2.5x (measured 2.3x, the proximal markers along the finger; the rest <= 1.1x) the per-frame Cramér-Rao floor of all the frames."""
     truth = subject(finger)
     data, truth_run = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=1, params=truth)
     whole = calibrate(finger, data.markers, frames="all", times=data.times)
@@ -170,7 +167,7 @@ def test_whole_recording_calibration_is_near_its_floor(finger):
     floor[free] = np.sqrt(np.diag(np.linalg.inv(information + np.diag(1.0 / finger.params.std[free] ** 2))))
     identifiable = [i for i in range(k.start, len(truth)) if not whole.prior_decided[i]]
     ratio = np.abs(whole.params - truth)[identifiable] / floor[identifiable]
-    assert ratio.max() <= 3.5, dict(zip(np.array(finger.params.names)[identifiable], ratio.round(2)))
+    assert ratio.max() <= 2.5, dict(zip(np.array(finger.params.names)[identifiable], ratio.round(2)))
 
 
 def test_whole_recording_needs_increasing_times(finger):
