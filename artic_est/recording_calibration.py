@@ -42,7 +42,8 @@ if TYPE_CHECKING:
 
 Array = npt.NDArray[np.float64]
 
-MAX_ITERATIONS = 5  # a chord iteration costs one or two filter passes
+MAX_ITERATIONS = 10  # a chord iteration costs one or two filter passes
+MAX_JACOBIANS = 2  # each costs a filter pass per identifiable direction
 STEP_TOLERANCE = 0.05  # a step below this many posterior stds in every direction has converged
 DIFFERENCE_STEP = 0.2  # forward-difference step, in the start's posterior stds
 
@@ -198,9 +199,9 @@ def fit_recording(
     p = np.clip(model.p.copy(), lower, upper)
     base = run(p, keep_whitening=True)
     value = objective(p, base)
-    done = 0
-    for done in range(1, iterations + 1):
-        if done == 1:  # the Jacobian of the first iteration serves the next ones too (a chord method)
+    done, jacobians, need_jacobian, at_p = 0, 0, True, False
+    while done < iterations:
+        if need_jacobian:  # the Jacobian at p; kept for the next steps while they gain (a chord method)
             whitening = _Whitening(base, markers)
             e = whitening.residuals(base.predicted)
             jacobian = np.empty((len(e), r))
@@ -209,23 +210,25 @@ def fit_recording(
                     progress("refining on the recording", j, r)
                 moved = run(np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper))
                 jacobian[:, j] = (whitening.residuals(moved.predicted) - e) / DIFFERENCE_STEP
-        else:
-            e = whitening.residuals(base.predicted)
+            jacobians, need_jacobian, at_p = jacobians + 1, False, True
+            metric = jacobian.T @ jacobian + prior_z
+        e = whitening.residuals(base.predicted)
         gradient = jacobian.T @ e + basis.T @ (prior_info * (p - prm.values))  # of 1/2 |e|² + the prior's
-        metric = jacobian.T @ jacobian + prior_z
         step = -np.linalg.solve(metric, gradient)
+        done += 1
         for _ in range(6):  # halve until the likelihood rises
             trial = np.clip(p + basis @ step, lower, upper)
             trial_run = run(trial, keep_whitening=True)
             trial_value = objective(trial, trial_run)
             if trial_value > value:
-                p, base, value = trial, trial_run, trial_value
+                p, base, value, at_p = trial, trial_run, trial_value, False
                 break
             step = 0.5 * step
-        else:
-            break
-        if np.all(np.abs(step) <= STEP_TOLERANCE * np.sqrt(np.diag(np.linalg.inv(metric)))):
-            break
+        small = bool(np.all(np.abs(step) <= STEP_TOLERANCE * np.sqrt(np.diag(np.linalg.inv(metric)))))
+        if at_p or small:  # no gain, or converged: done if the Jacobian was this point's, else take it here once more
+            if at_p or jacobians >= MAX_JACOBIANS:
+                break
+            need_jacobian = True
     return RecordingFit(p, base.log_likelihood, done, passes)
 
 

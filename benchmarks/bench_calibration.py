@@ -12,6 +12,13 @@ Speed: the wall time of `calibrate` (frame seeding, solve, covariance, identifia
 frames (goal <= 0.2 s; the paper: under 60 s in MATLAB) and for `--large` frame counts
 (goal <= 10 s at 2,000), with the error of the lengths there.
 
+Whole recordings (`--recordings N ...`, default 2,000 and 10,000 frames): a recording of N frames
+at 480 Hz of the same subject (10 % occlusion), calibrated with `frames="all"` (the joint solve on
+200 frames, then the parameters maximising the jerk-model filter's likelihood of every frame);
+per identifiable parameter the RMS error over the repetitions and its mean (the bias) against the
+per-frame Cramér-Rao floor of those N frames. Goals: RMS <= 1.2 x floor, |mean| <= 0.3 x floor at
+2,000 frames; 10,000 frames in <= 20 s.
+
 BLAS threads are set to 1 (OPENBLAS_NUM_THREADS, unless already set): the matrices are small,
 and threads only add waits on a busy machine.
 """
@@ -33,6 +40,7 @@ import numpy as np  # noqa: E402
 from artic_est.calibration import calibrate  # noqa: E402
 from artic_est.identifiability import frame_information  # noqa: E402
 from artic_est.model import MarkerModel  # noqa: E402
+from artic_est.sources import simulate  # noqa: E402
 
 
 def perturbed_truth(model: MarkerModel, rng: np.random.Generator) -> np.ndarray:
@@ -74,6 +82,28 @@ def experiment(model: MarkerModel, truth: np.ndarray, frames: int, reps: int, no
     }
 
 
+def recording_experiment(model: MarkerModel, truth: np.ndarray, frames: int, reps: int, noise: float, seed: int) -> dict:
+    """`reps` whole-recording calibrations of `frames` frames at 480 Hz (the same dict as `experiment`)."""
+    true_model = model.with_params(truth)
+    free = model.params.std > 0
+    prior_info = np.diag(1.0 / model.params.std[free] ** 2)
+    estimates, times, floors, flags = [], [], [], []
+    for r in range(reps):
+        data, run = simulate(model, seconds=frames / 480.0, rate=480.0, noise=noise, occlusion=0.1, seed=seed + 1 + r, params=truth)
+        result = calibrate(model, data.markers, frames="all", times=data.times)
+        seen = ~np.isnan(data.markers).any(axis=2)
+        information = frame_information(true_model, truth, run.q[: len(data)], seen)[np.ix_(free, free)]
+        floor = np.zeros(len(truth))
+        floor[free] = np.diag(np.linalg.inv(information + prior_info))
+        estimate = result.params.copy()
+        estimate[model.params.base] = np.nan  # the base is re-expressed about the start's pose: compared in the table without it
+        estimates.append(estimate)
+        times.append(result.solver_s)
+        floors.append(floor)
+        flags.append(result.prior_decided)
+    return {"estimates": np.array(estimates), "times": np.array(times), "floor_var": np.array(floors), "prior_decided": np.array(flags)}
+
+
 def summarise(model: MarkerModel, truth: np.ndarray, run: dict) -> list[dict]:
     """Per free parameter: RMS error, Cramér-Rao floor, their ratio, identifiable or not."""
     rows = []
@@ -81,10 +111,14 @@ def summarise(model: MarkerModel, truth: np.ndarray, run: dict) -> list[dict]:
     for k, name in enumerate(model.params.names):
         if model.params.std[k] == 0:
             continue
+        if np.isnan(errors[:, k]).any():
+            continue
         rms = float(np.sqrt(np.mean(errors[:, k] ** 2)))
+        bias = float(np.mean(errors[:, k]))
         floor = float(np.sqrt(np.mean(run["floor_var"][:, k])))
         identifiable = bool(np.mean(run["prior_decided"][:, k]) <= 0.5)
-        rows.append({"parameter": name, "unit": model.params.units[k], "rms": rms, "floor": floor, "ratio": rms / floor, "identifiable": identifiable})
+        rows.append({"parameter": name, "unit": model.params.units[k], "rms": rms, "bias": bias, "floor": floor,
+                     "ratio": rms / floor, "bias_ratio": bias / floor, "identifiable": identifiable})
     return rows
 
 
@@ -99,6 +133,9 @@ def main() -> None:
     parser.add_argument("--noise", type=float, default=0.003, metavar="M", help="marker noise std in m (default 0.003)")
     parser.add_argument("--large", type=int, nargs="*", default=[200, 2000], metavar="N", help="frame counts of the scaling runs (default 200 2000)")
     parser.add_argument("--large-reps", type=int, default=3, help="repetitions of each scaling run (default 3)")
+    parser.add_argument("--recordings", type=int, nargs="*", default=[2000, 10000], metavar="N",
+                        help="frame counts of the whole-recording runs (default 2000 10000; none to skip)")
+    parser.add_argument("--recording-reps", type=int, default=3, help="repetitions of each whole-recording run (default 3)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--save", metavar="OUT.json", help="write the results as JSON")
     args = parser.parse_args()
@@ -139,6 +176,23 @@ def main() -> None:
         cells = [f"{1000 * lengths[k]['rms']:.2f} / {1000 * lengths[k]['floor']:.2f} mm" for k in ("pip_flex.length", "dip_flex.length")]
         worst_n = max(r["ratio"] for r in table_rows if r["identifiable"])
         print(f"| {n} | {len(t)} | {np.median(t):.3f} | {np.max(t):.3f} | {cells[0]} | {cells[1]} | {worst_n:.2f} |")
+    recordings = {}
+    for n in args.recordings:
+        recordings[n] = recording_experiment(model, truth, n, args.recording_reps, args.noise, args.seed + 20_000 * n)
+    if recordings:
+        print("\nWhole recordings (`frames=\"all\"`, 480 Hz, 10 % occlusion): per identifiable length and offset, RMS error / floor and mean error (bias) / floor\n")
+        print("| frames | runs | median s | worst RMS / floor | worst |bias| / floor | pip_flex.length RMS / floor | dip_flex.length RMS / floor |")
+        print("|---:|---:|---:|---:|---:|---:|---:|")
+        for n, run_n in recordings.items():
+            table_rows = [r for r in summarise(model, truth, run_n) if r["identifiable"]]
+            lengths = {r["parameter"]: r for r in table_rows}
+            cells = [f"{1000 * lengths[k]['rms']:.2f} / {1000 * lengths[k]['floor']:.2f} mm" for k in ("pip_flex.length", "dip_flex.length")]
+            worst = max(table_rows, key=lambda r: r["ratio"])
+            worst_bias = max(table_rows, key=lambda r: abs(r["bias_ratio"]))
+            print(f"| {n} | {len(run_n['times'])} | {np.median(run_n['times']):.1f} | {worst['ratio']:.2f} ({worst['parameter']}) | "
+                  f"{abs(worst_bias['bias_ratio']):.2f} ({worst_bias['parameter']}) | {cells[0]} | {cells[1]} |")
+            scaling[f"recording_{n}"] = summarise(model, truth, run_n)
+            times[f"recording_{n}"] = run_n["times"]
     print(f"\n{platform.processor() or platform.machine()}, Python {platform.python_version()}, "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
 
