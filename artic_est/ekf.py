@@ -238,6 +238,7 @@ class JerkEKF:
         `_dq`, NIS and log det S in `_nis`, `_logdet`. Returns used (M,), gated (M,), q_std (nv,)
         and the counts of used and gated markers."""
         positions, jac = self.model.kinematics(self.q)
+        self._predicted = positions, jac  # the model's buffers, valid until its next kinematics call
         m = self.model.n_markers
         used, gated, q_std = np.empty(m, np.bool_), np.empty(m, np.bool_), np.empty(self.nv)
         coupling_residual = -(self._coupling @ self.model.difference(self._zero, self.q)) if len(self._coupling) else self._no_coupling

@@ -103,13 +103,13 @@ class _InnovationEKF(JerkEKF):
             self.used = np.zeros((n_frames, model.n_markers), dtype=bool)
 
     def _measure(self, t: float, frame: Array):
-        positions, jac = self.model.kinematics(self.q)
+        if self.keep_whitening:
+            self.p_qq[self.frame] = self.cov[: self.nv, : self.nv]  # before the update changes it
+        out = super()._measure(t, frame)
+        positions, jac = self._predicted
         self.predicted[self.frame] = positions
         if self.keep_whitening:
-            self.p_qq[self.frame] = self.cov[: self.nv, : self.nv]
             self.jacobians[self.frame] = jac
-        out = super()._measure(t, frame)
-        if self.keep_whitening:
             self.used[self.frame] = out[0]
         return out
 
