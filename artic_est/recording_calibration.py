@@ -16,22 +16,23 @@ predicted from the others. Here:
   there by maximum likelihood;
 - variables: the identifiable directions only (`identifiability.identifiable_covariance`: the
   ones left to the priors are conventions and stay), scaled by the subset's posterior std;
-- Gauss–Newton on the filter's whitened innovations (the prediction-error method): their
-  Jacobian by forward differences (one filter pass per direction), a step halved until the
-  likelihood rises. The posterior is the per-frame information at the filtered poses with the
-  prior — a conservative bound (the motion model tells more).
+- Gauss–Newton on the filter's whitened innovations: their Jacobian by forward differences (one
+  filter pass per direction), kept while the steps gain (a chord method, one pass a step) and
+  taken once more where they stop; a step is halved until the likelihood rises. The posterior
+  is the per-frame information at the filtered poses with the prior — a conservative bound (the
+  motion model tells more).
 
-Cost: (1 + directions) filter passes per iteration, linear in frames; 2-3 iterations.
+Cost: about 2 (1 + directions) + 10 filter passes, linear in frames (the index finger: 27
+directions, 16 s for 10,000 frames).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
-
-from typing import TYPE_CHECKING
 
 from .ekf import JerkEKF
 from .identifiability import DEFAULT_THRESHOLD
@@ -63,18 +64,6 @@ class RecordingFit:
     log_likelihood: float
     iterations: int
     passes: int
-
-
-def frame_log_likelihoods(model: MarkerModel, times: Array, markers: Array, **options) -> Array:
-    """log p(y_t | y_<t) (T,) of each frame under the filter on `model` (0 where it did not update)."""
-    ekf = JerkEKF(model, **options)
-    out = np.zeros(len(times))
-    previous = 0.0
-    for k, (t, frame) in enumerate(zip(times, markers)):
-        ekf.step(t, frame)
-        out[k] = ekf.log_likelihood - previous
-        previous = ekf.log_likelihood
-    return out
 
 
 def identifiable_basis(model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD) -> Array:
@@ -284,14 +273,14 @@ def calibrate_recording(
     begin = _with_prior_stds(first.model, model)  # at the start's estimate (its parametrisation), with the input's prior widths
     data = MarkerData(times, markers, model.marker_names, 1.0 / float(np.median(np.diff(times))))
     _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))
-    options = {"jerk_psd": begin.jerk_psd * scale}
-    fit = fit_recording(begin, times, markers, first.information, progress=progress, **options)
+    psd = begin.jerk_psd * scale
+    fit = fit_recording(begin, times, markers, first.information, progress=progress, jerk_psd=psd)
     # the posterior: per-frame information at the filtered poses (conservative), the prior of the input model
     begin.set_params(fit.params)
-    qs, used = filtered_poses(begin, times, markers, **options)
+    qs, used = filtered_poses(begin, times, markers, jerk_psd=psd)
     rows = used.any(axis=1)
     work = begin.with_params(fit.params)
-    information = frame_information(work, fit.params, qs[rows], used[rows])
+    information = frame_information(work, fit.params, qs[rows], used[rows].astype(float))
     prm = begin.params
     free = np.flatnonzero(prm.std > 0)
     covariance = np.zeros_like(information)

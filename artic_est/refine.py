@@ -229,14 +229,13 @@ def refine_parameters(
     """
     times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
     prior = parameter_covariance(model) if covariance is None else np.asarray(covariance, dtype=float)
-    current = model
-    ekf = None
+    current, params, cov = model, model.p.copy(), prior
     for _ in range(max(1, passes)):
         ekf = ParameterEKF(current, prior, refine=True, **options)
         for t, frame in zip(times, markers):
             ekf.step(t, frame)
         if not ekf.initialized:
             raise TrackingError("the recording has no frame with markers: nothing to refine the model from")
-        current = model.with_params(ekf.params)
-    cov = ekf.params_covariance
-    return Refined(model.with_params(ekf.params, covariance=cov), ekf.params, cov, max(1, passes))
+        params, cov = ekf.params, ekf.params_covariance
+        current = model.with_params(params)
+    return Refined(model.with_params(params, covariance=cov), params, cov, max(1, passes))

@@ -12,7 +12,7 @@ from artic_est.ekf import JerkEKF
 from artic_est.identifiability import frame_information, told_part
 from artic_est.io import write_calibrated_yaml
 from artic_est.model import MarkerModel
-from artic_est.refine import ParameterEKF, refine_parameters
+from artic_est.refine import ParameterEKF
 from artic_est.sources import simulate
 from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd
 
