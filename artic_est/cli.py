@@ -271,6 +271,15 @@ def run_track(args: argparse.Namespace) -> int:
     from .sources.sim import read_truth, simulate, truth_path
     from .tracking import track_recording, tracking_errors, tune_jerk_psd
 
+    from .io import check_angles_path
+
+    check_angles_path(args.out)  # outputs and rates refused before any work
+    if args.plot:
+        from .plots import check_figure_path
+
+        check_figure_path(args.plot)
+    if args.output_hz is not None and not args.output_hz > 0:
+        raise ArticError(f"--output-hz: {args.output_hz} is not a positive rate in Hz; give e.g. 1000")
     model = load_model(args)
     check_live_arguments(args)
     if args.source:

@@ -92,8 +92,20 @@ def write_angles_npz(path: str | os.PathLike, model: MarkerModel, track: Track, 
         )
 
 
+ANGLE_FORMATS = (".csv", ".npz", ".mot", ".sto")
+
+
+def check_angles_path(path: str | os.PathLike) -> None:
+    """ArticError unless `path` is an angles file (`ANGLE_FORMATS`) that can go where it is (checked before long work)."""
+    ext = os.path.splitext(str(path))[1].lower()
+    if ext not in ANGLE_FORMATS:
+        raise TrackingError(f"{path}: unknown angles format '{ext}'; write .csv, .npz, .mot or .sto")
+    check_output_path(path)
+
+
 def write_angles(path: str | os.PathLike, model: MarkerModel, track: Track, degrees: bool = False) -> None:
     """Write a Track as .csv or .npz, or as OpenSim's .mot / .sto (always degrees; opensim_files), by extension."""
+    check_angles_path(path)
     ext = os.path.splitext(str(path))[1].lower()
     if ext == ".npz":
         write_angles_npz(path, model, track, degrees)
@@ -103,8 +115,6 @@ def write_angles(path: str | os.PathLike, model: MarkerModel, track: Track, degr
         from .opensim_files import write_mot, write_sto  # imports this module: loaded when asked for
 
         (write_mot if ext == ".mot" else write_sto)(path, model, track)
-    else:
-        raise TrackingError(f"{path}: unknown angles format '{ext}'; write .csv, .npz, .mot or .sto")
 
 
 # calibrated YAML --------------------------------------------------------------------------------

@@ -43,6 +43,7 @@ from artic_est.calibration import calibrate
 from artic_est.config import MarkerConfig
 from artic_est.ekf import JerkEKF
 from artic_est.model import MarkerModel
+from artic_est.poses import seed_poses
 from artic_est.sources import read_markers
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
@@ -140,13 +141,13 @@ def smooth(model: MarkerModel, data: MarkerData):
         return None, f"LinAlgError: {error}"
 
 
-def bench_real(config: str, frames: int, loo_smooth: bool) -> dict:
+def bench_real(config: str, frames, loo_smooth: bool) -> dict:
     model0 = MarkerModel.from_yaml(PLUGIN / config)
     start = time.perf_counter()
     data = read_markers(REAL, names=model0.marker_names)
     read_s = time.perf_counter() - start
     start = time.perf_counter()
-    calib = calibrate(model0, data.markers, frames=frames)
+    calib = calibrate(model0, data.markers, frames=frames, times=data.times)  # frames "all": the whole recording
     calib_s = time.perf_counter() - start
     start = time.perf_counter()
     model, jerk_scale = tune_jerk_psd(calib.model, data.head(20.0))  # as `artic-est track` does; keeps the couplings
@@ -188,10 +189,11 @@ def bench_real(config: str, frames: int, loo_smooth: bool) -> dict:
         filt, _ = track_recording(model, held_out)
         smoothed_held_out = smooth(model, held_out)[0] if loo_smooth else None
         row = {}
-        for label, track in (("filter", filt), ("smoother", smoothed_held_out)):
-            if track is None:
+        ik = seed_poses(model, hidden)  # per-frame IK on the same calibrated model, the other markers
+        for label, qs in (("ik", ik), ("filter", filt.q), ("smoother", None if smoothed_held_out is None else smoothed_held_out.q)):
+            if qs is None:
                 continue
-            predicted = np.array([model.positions(q)[i] for q in track.q])
+            predicted = np.array([model.positions(q)[i] for q in qs])
             d = 1000 * np.linalg.norm(predicted - data.markers[:, i], axis=1)
             d = d[~np.isnan(d)]
             row[label] = {"median_mm": float(np.median(d)), "p95_mm": float(np.percentile(d, 95))}
@@ -219,13 +221,13 @@ def print_real(r: dict) -> None:
         loo = r["leave_one_out"][name]
         smoother = r["smoother_rms_mm"][name] if r["smoother_rms_mm"] else "failed"
         row = [name, r["calibration_rms_mm"][name], r["filter_rms_mm"][name], smoother, r["gated"][name],
-               loo["filter"]["median_mm"], loo["filter"]["p95_mm"]]
+               loo["ik"]["median_mm"], loo["filter"]["median_mm"], loo["filter"]["p95_mm"]]
         if "smoother" in loo:
             row += [loo["smoother"]["median_mm"], loo["smoother"]["p95_mm"]]
         elif r["loo_smooth"]:
             row += ["failed", "failed"]
         rows.append(row)
-    headers = ["marker", "calib RMS mm", "filter RMS mm", "smoother RMS mm", "gated", "LOO filter median mm", "LOO filter p95 mm"]
+    headers = ["marker", "calib RMS mm", "filter RMS mm", "smoother RMS mm", "gated", "LOO IK median mm", "LOO filter median mm", "LOO filter p95 mm"]
     if r["loo_smooth"]:
         headers += ["LOO smoother median mm", "LOO smoother p95 mm"]
     print(table(headers, rows))
@@ -240,7 +242,8 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=2000, help="timed cycles per run (default 2000)")
     parser.add_argument("--runs", type=int, default=5, help="runs of --calls cycles (default 5)")
     parser.add_argument("--calib-repeats", type=int, default=3, help="calibrations timed (default 3)")
-    parser.add_argument("--frames", type=int, default=50, help="calibration frames of the real recording (default 50)")
+    parser.add_argument("--frames", type=lambda v: v if v == "all" else int(v), default=50,
+                        help="calibration frames of the real recording, or all (the whole recording; default 50)")
     parser.add_argument("--loo-smooth", action="store_true", help="leave-one-out with the smoother too (slower)")
     parser.add_argument("--blas-threads", default=None, help="OPENBLAS_NUM_THREADS (default 1; read before numpy loads)")
     parser.add_argument("--save", metavar="FILE", help="write the results as JSON")

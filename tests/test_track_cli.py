@@ -98,3 +98,22 @@ def test_markers_in_mm_read_as_metres_are_refused(tmp_path, capsys):
     write_markers(markers, MarkerData(data.times, data.markers * 1000.0, data.labels, data.rate))
     assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(tmp_path / "a.csv")]) == 2
     assert "mm" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "flags, fragment",
+    [
+        (["--out", "angles.txt"], "unknown angles format '.txt'"),
+        (["--out", "no_such_folder/angles.csv"], "does not exist"),
+        (["--plot", "fig.gif"], "unknown figure format '.gif'"),
+        (["--output-hz", "0"], "--output-hz: 0.0 is not a positive rate"),
+    ],
+    ids=["extension", "folder", "figure", "rate"],
+)
+def test_bad_outputs_are_refused_before_any_work(tmp_path, capsys, monkeypatch, flags, fragment):
+    """The recording does not even exist: the outputs are checked first, in one line, exit 2, nothing written."""
+    monkeypatch.chdir(tmp_path)
+    code = main(["track", "--plugin", "index_finger", "--markers", str(tmp_path / "absent.c3d"), *flags])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and fragment in err and "\n" not in err
+    assert not list(tmp_path.iterdir())
