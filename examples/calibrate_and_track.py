@@ -18,7 +18,8 @@ def main() -> None:
     truth_p[model.params.segments] *= 1.15  # a subject with longer phalanges
     data, truth = ae.simulate(model, seconds=10.0, rate=480.0, noise=0.003, occlusion=0.1, seed=2, params=truth_p)
 
-    calib = ae.calibrate(model, data.markers)  # (T, M, 3) m, NaN = missing
+    # the whole recording (the filter-likelihood fit, what `artic-est calibrate` does); frames=20 for the paper's
+    calib = ae.calibrate(model, data.markers, frames="all", times=data.times)  # (T, M, 3) m, NaN = missing
     for name in model.params.names[model.params.segments]:
         i = model.params.index(name)
         print(f"{name}: prior {1000 * model.p[i]:.1f} mm -> {1000 * calib.params[i]:.1f} ± {1000 * calib.std[i]:.1f} mm "
