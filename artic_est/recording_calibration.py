@@ -265,13 +265,13 @@ def calibrate_recording(
     start = wallclock.perf_counter()
     markers = _check_markers(model, markers)
     times = np.asarray(times, dtype=float)
+    n_start = min(RECORDING_START_FRAMES, len(markers))
+    first = calibrate(model, markers, frames=n_start, robust=robust, robust_scale_m=robust_scale_m, progress=progress,
+                      max_iterations=max_iterations, min_range_rad=DEFAULT_MIN_RANGE_RAD if min_range_rad is None else min_range_rad)
     if times.shape != (len(markers),) or not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0) or times[-1] <= times[0]:
         raise CalibrationError(
             f"times: give one non-decreasing time in s per frame ({len(markers)}), the recording's timestamps; or calibrate from N frames (--frames N)"
         )
-    n_start = min(RECORDING_START_FRAMES, len(markers))
-    first = calibrate(model, markers, frames=n_start, robust=robust, robust_scale_m=robust_scale_m, progress=progress,
-                      max_iterations=max_iterations, min_range_rad=DEFAULT_MIN_RANGE_RAD if min_range_rad is None else min_range_rad)
     begin = _with_prior_stds(first.model, model)  # at the start's estimate (its parametrisation), with the input's prior widths
     data = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0]))
     _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))
