@@ -84,7 +84,7 @@ def test_consider_widens_the_stds_towards_the_calibrations_error(scenario):
     """Carrying the calibration's covariance: more coverage than the filter that takes the model as exact.
 
     (Measured here: the plain filter's 2σ coverage falls to ~0.5 on some joint; carried, the
-    coverage rises but not yet to 0.85 on every joint: see README "Calibration uncertainty".)
+    coverage rises but not yet to 0.85 on every joint: see README "The calibration's uncertainty in the filter".)
     """
     _, result, trial, trial_truth = scenario
     _, plain = score(result.model, trial, trial_truth, consider=False)
