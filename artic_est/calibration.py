@@ -140,8 +140,9 @@ class CalibrationResult:
             into the filter.
         marker_std_m: Each marker's noise std (M,) [m] as its residuals measure it (robust: the
             median squared residual, corrected for what the pose fit absorbs; NaN if never seen).
-        recording_frames: Frames of the whole recording the parameters were refined over by the
-            parameter-augmented filter (`frames="all"`), 0 when only `frames` were used.
+        recording_frames: Frames of the whole recording whose filter likelihood the parameters
+            maximise (`frames="all"` with times: `recording_calibration`), 0 when only `frames`
+            were used.
     """
 
     model: MarkerModel

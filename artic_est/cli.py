@@ -219,9 +219,9 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--output-hz", type=float, metavar="HZ", help="one row per 1/HZ s (default: one row per marker frame)")
     flag("--no-tune", action="store_true", help="keep the config's jerk_psd (default: scale it to the recording by "
          "maximum likelihood over its first 20 s)")
-    flag("--refine", action=argparse.BooleanOptionalAction, default=None,
+    flag("--refine", action="store_true",
          help="also refine the model's parameters from the markers (the calibration's covariance as their prior; on a file: "
-         "from its first 20 s, then tracked with them; experimental, see the README). Default off")
+         "from its first 20 s, then tracked with them; experimental, see the README)")
     flag("--consider", action="store_true", help="carry a calibrated YAML's parameter covariance into the filter, so the "
          "stds include what the calibration left uncertain (Schmidt-Kalman; about 10x the plain filter's cost)")
     add_live_arguments(parser)
@@ -266,12 +266,10 @@ def print_track_summary(model: MarkerModel, track, errors: np.ndarray | None) ->
 def run_track(args: argparse.Namespace) -> int:
     import os
 
-    from .io import write_angles
+    from .io import check_angles_path, write_angles
     from .sources.files import check_scale, read_markers
     from .sources.sim import read_truth, simulate, truth_path
     from .tracking import track_recording, tracking_errors, tune_jerk_psd
-
-    from .io import check_angles_path
 
     check_angles_path(args.out)  # outputs and rates refused before any work
     if args.plot:
@@ -299,7 +297,7 @@ def run_track(args: argparse.Namespace) -> int:
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
     with Viewers(args, model) as viewers:
         filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate,
-                                             refine=bool(args.refine), consider=args.consider and model.param_covariance is not None)
+                                             refine=args.refine, consider=args.consider and model.param_covariance is not None)
     result = smoothed if smoothed is not None else filtered
     errors = None if truth is None else tracking_errors(model, result, truth.time, truth.q)
     print_track_summary(model, result, errors)
@@ -440,7 +438,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     warm_up, zero = JerkEKF(model), model.positions(model.neutral())
     warm_up.step(0.0, zero), warm_up.step(1e-3, zero)  # load the compiled kernels before the first datagram
     consider = model.param_covariance is not None and args.consider
-    ekf = make_filter(model, consider=consider, refine=bool(args.refine))
+    ekf = make_filter(model, consider=consider, refine=args.refine)
     nv = model.nv
     with StopOnSignals(stop), UdpSource(args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop) as source:
         with Viewers(args, model) as viewers:

@@ -72,7 +72,7 @@ class History:
     `jerk_psd` (nv,) is the motion model the filter ran with (the smoother uses the same).
     """
 
-    jerk_psd: Array = field(default_factory=lambda: np.zeros(0))
+    jerk_psd: Array
 
     time: list = field(default_factory=list)
     dt: list = field(default_factory=list)
@@ -206,8 +206,7 @@ class JerkEKF:
         dt = self._predict_to(t)
         if record:  # the smoother needs the prediction as it was before the update
             prior = (self.q.copy(), self.va.copy(), self.cov.copy())
-        used, gated, q_std, n_used, n_gated = self._measure(t, frame)
-        nis, logdet = self._nis, self._logdet
+        used, gated, q_std, n_used, n_gated, nis, logdet = self._measure(t, frame)
         self._q_std = q_std
         if n_used:
             dof = 3 * n_used + len(self._coupling)
@@ -233,22 +232,22 @@ class JerkEKF:
 
     # internals -------------------------------------------------------------------------------
 
-    def _measure(self, t: float, frame: Array) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], Array, int, int]:
+    def _measure(self, t: float, frame: Array) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], Array, int, int, float, float]:
         """The gated update at the predicted state: covariance and [qd, qdd] in place, the q step in
-        `_dq`, NIS and log det S in `_nis`, `_logdet`. Returns used (M,), gated (M,), q_std (nv,)
-        and the counts of used and gated markers."""
+        `_dq`. Returns used (M,), gated (M,), q_std (nv,), the counts of used and gated markers,
+        the NIS and log det S of the used markers' innovation."""
         positions, jac = self.model.kinematics(self.q)
         self._predicted = positions, jac  # the model's buffers, valid until its next kinematics call
         m = self.model.n_markers
         used, gated, q_std = np.empty(m, np.bool_), np.empty(m, np.bool_), np.empty(self.nv)
         coupling_residual = -(self._coupling @ self.model.difference(self._zero, self.q)) if len(self._coupling) else self._no_coupling
-        self._nis, n_used, n_gated, self._logdet = gated_update(
+        nis, n_used, n_gated, logdet = gated_update(
             self.cov, self.va, jac, frame, positions, self.variance, self.gate,
             self._coupling, coupling_residual, self._coupling_variance, self._dq, used, gated, q_std,
         )
         if n_used < 0:
             raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
-        return used, gated, q_std, n_used, n_gated
+        return used, gated, q_std, n_used, n_gated, nis, logdet
 
     def _apply(self, dq: Array) -> None:
         """Move the mean by the update's q step dq (nv,) (limits respected)."""

@@ -159,6 +159,28 @@ def _compensating_joints(model: MarkerModel, qs: Array, free: Array, dp_free: Ar
     return out
 
 
+def identified_directions(model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD) -> tuple[Array, Array]:
+    """The directions of the free parameters the data tell, and how well.
+
+    In the prior-whitened parameters (p_k / std_k) the data's information `information` (P, P)
+    has eigenvectors v_j and data/prior ratios μ_j; kept are those with μ_j ≥ `threshold`.
+
+    Returns:
+        The directions (P, r) in parameter units, S v_j (S = diag(prior std); zero rows for held
+        parameters), and their ratios μ_j (r,).
+    """
+    free = np.flatnonzero(model.params.std > 0)
+    out = np.zeros((len(model.p), 0))
+    if free.size == 0:
+        return out, np.zeros(0)
+    scale = model.params.std[free]
+    ratios, vectors = np.linalg.eigh(scale[:, None] * information[np.ix_(free, free)] * scale[None, :])
+    keep = ratios >= threshold
+    out = np.zeros((len(model.p), int(keep.sum())))
+    out[free] = scale[:, None] * vectors[:, keep]
+    return out, ratios[keep]
+
+
 def identifiable_covariance(model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD, prior_only: bool = False) -> Array:
     """The parameters' covariance (P, P) without the directions the data leaves to the priors.
 
@@ -175,18 +197,9 @@ def identifiable_covariance(model: MarkerModel, information: Array, threshold: f
             `CalibrationResult.information`.
         prior_only: The prior's covariance restricted to the identifiable directions (μ dropped).
     """
-    free = np.flatnonzero(model.params.std > 0)
-    out = np.zeros((len(model.p),) * 2)
-    if free.size == 0:
-        return out
-    scale = model.params.std[free]
-    ratios, vectors = np.linalg.eigh(scale[:, None] * information[np.ix_(free, free)] * scale[None, :])
-    keep = ratios >= threshold
-    shrink = np.ones(int(keep.sum())) if prior_only else 1.0 / (1.0 + ratios[keep])
-    v = scale[:, None] * vectors[:, keep]
-    cov = (v * shrink) @ v.T
-    out[np.ix_(free, free)] = 0.5 * (cov + cov.T)
-    return out
+    directions, ratios = identified_directions(model, information, threshold)
+    cov = (directions * (1.0 if prior_only else 1.0 / (1.0 + ratios))) @ directions.T
+    return 0.5 * (cov + cov.T)
 
 
 def told_part(model: MarkerModel, delta: npt.ArrayLike, qs: Array | None = None) -> Array:

@@ -111,7 +111,7 @@ def write_angles(path: str | os.PathLike, model: MarkerModel, track: Track, degr
         write_angles_npz(path, model, track, degrees)
     elif ext == ".csv":
         write_angles_csv(path, model, track, degrees)
-    elif ext in (".mot", ".sto"):
+    else:  # .mot or .sto
         from .opensim_files import write_mot, write_sto  # imports this module: loaded when asked for
 
         (write_mot if ext == ".mot" else write_sto)(path, model, track)

@@ -35,7 +35,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .ekf import JerkEKF
-from .identifiability import DEFAULT_THRESHOLD
+from .identifiability import identified_directions
 from .model import MarkerModel
 
 if TYPE_CHECKING:
@@ -66,18 +66,6 @@ class RecordingFit:
     passes: int
 
 
-def identifiable_basis(model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD) -> Array:
-    """Directions (P, r) of the free parameters the data tell (data/prior information ≥ threshold),
-    each scaled to one posterior std of `information` (P, P) with the model's prior."""
-    free = np.flatnonzero(model.params.std > 0)
-    scale = model.params.std[free]
-    ratios, vectors = np.linalg.eigh(scale[:, None] * information[np.ix_(free, free)] * scale[None, :])
-    keep = ratios >= threshold
-    basis = np.zeros((len(model.p), int(keep.sum())))
-    basis[free] = scale[:, None] * vectors[:, keep] / np.sqrt(1.0 + ratios[keep])
-    return basis
-
-
 class _InnovationEKF(JerkEKF):
     """A JerkEKF that keeps each frame's predicted marker positions (and, asked, what whitens its innovation)."""
 
@@ -91,7 +79,7 @@ class _InnovationEKF(JerkEKF):
             self.jacobians = np.zeros((n_frames, model.n_markers, 3, self.nv))
             self.used = np.zeros((n_frames, model.n_markers), dtype=bool)
 
-    def _measure(self, t: float, frame: Array):
+    def _measure(self, t: float, frame: Array) -> tuple:
         if self.keep_whitening:
             self.p_qq[self.frame] = self.cov[: self.nv, : self.nv]  # before the update changes it
         out = super()._measure(t, frame)
@@ -147,10 +135,10 @@ def fit_recording(
     """Maximise the filter's log-likelihood of a recording plus the prior over the model's parameters.
 
     Gauss–Newton on the whitened innovations (the prediction-error method): the Jacobian by
-    forward differences of the innovations at the start (one filter pass per identifiable
-    direction, through the filter's own predictions; the start's whitening and used markers
-    held), then each iteration one pass for the innovations and a step halved until the filter's
-    log-likelihood plus the prior rises (the Jacobian kept: a chord method, a pass per iteration).
+    forward differences of the innovations (one filter pass per identifiable direction, through
+    the filter's own predictions; that pass's whitening and used markers held), kept while the
+    steps gain (a chord method: a pass or two per step), and taken anew once where they stop
+    (`MAX_JACOBIANS`); each step is halved until the filter's log-likelihood plus the prior rises.
 
     Args:
         model: Its `p` is the start (e.g. a subset's joint MAP), its `params` the prior.
@@ -165,7 +153,8 @@ def fit_recording(
     times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
     work = model.with_params(model.p)  # a private copy: set_params below never reaches the caller
     prm = model.params
-    basis = identifiable_basis(model, information)  # (P, r)
+    directions, ratios = identified_directions(model, information)
+    basis = directions / np.sqrt(1.0 + ratios)  # (P, r): each one posterior std of the start
     r = basis.shape[1]
     free = prm.std > 0
     prior_info = np.zeros(len(prm.std))

@@ -13,14 +13,14 @@ decides, instead of biasing them unseen.
 
 - `refine=False` (consider): p stays at the calibrated values; only P_xx and C are updated
   (Schmidt). The q covariance is that of the filter given a model known to Σ_pp.
-- `refine=True`: p is estimated too (the augmented-state EKF), so the model improves while it
-  tracks. Offline, `refine_parameters` runs it over a recording: the estimate of p at its end uses
-  every frame, linked by the motion model — the poses' uncertainty is then the filter's
-  (a few tenths of what one frame tells), and so is the errors-in-variables bias of a per-frame
-  fit (it scales with the poses' variance).
+- `refine=True`: p is estimated too (the augmented-state EKF), so the model keeps learning while
+  it tracks; `refine_parameters` runs it over a recording. Linearised at its moving estimate, it
+  can lock in: from a 20-frame calibration, or on the lone distal marker's length (2-5 mm of
+  drift even from the truth). The whole-recording calibration (`recording_calibration`) is the
+  consistent way to learn p from a recording; this one is for a stream.
 
-Cost: the update is dense on [q | p] (nv + P_f): for the index finger (4 + 29) about 3× the
-plain filter's cycle; see README "Speed".
+Cost: the update is dense on [q | p] (nv + P_f), in numpy: about 250 µs per index-finger frame
+(4 + 29), ~11× the plain filter's cycle.
 """
 
 from __future__ import annotations
@@ -68,6 +68,7 @@ class ParameterEKF(JerkEKF):
         self.cross = np.zeros((3 * self.nv, len(self.free)))  # C = cov(x, p)
         self._lower, self._upper = model.params.lower[self.free], model.params.upper[self.free]
         self._dp = np.zeros(len(self.free))
+        self._measured = np.r_[: self.nv, 3 * self.nv : 3 * self.nv + len(self.free)]  # [q | p] in the state
         self._cap = self._max_variance  # applied here, to C's rows as well (the kernel would scale P_xx alone)
         self._max_variance = np.full(self.nv, np.inf)
 
@@ -108,7 +109,7 @@ class ParameterEKF(JerkEKF):
                 self._q_std = np.sqrt(np.diag(self.cov)[:nv])
         return dt
 
-    def _measure(self, t: float, frame: Array) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], Array, int, int]:
+    def _measure(self, t: float, frame: Array) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], Array, int, int, float, float]:
         nv, n_f = self.nv, len(self.free)
         positions, jac = self.model.kinematics(self.q)
         residual = frame - positions  # (M, 3) [m]
@@ -117,8 +118,8 @@ class ParameterEKF(JerkEKF):
         visible = ~np.isnan(frame).any(axis=1)
         u = np.concatenate([jac, self.model.param_jacobian(positions)[:, :, self.free]], axis=2)  # (M, 3, nv + P_f)
         # the measured block [q | p] of the joint covariance, and its columns for the whole state
-        p_m = np.block([[self.cov[:nv, :nv], self.cross[:nv]], [self.cross[:nv].T, self.p_cov]])  # (n, n)
         p_zm = np.block([[self.cov[:, :nv], self.cross], [self.cross[:nv].T, self.p_cov]])  # (3 nv + P_f, n)
+        p_m = p_zm[self._measured]  # (n, n)
         gated = np.zeros(self.model.n_markers, dtype=bool)
         rows = np.flatnonzero(visible)
         if rows.size:
@@ -129,8 +130,7 @@ class ParameterEKF(JerkEKF):
         rows = np.flatnonzero(used)
         n_c = len(self._coupling)
         if rows.size == 0:
-            self._nis, self._logdet = 0.0, 0.0
-            return used, gated, np.sqrt(np.maximum(np.diag(self.cov)[:nv], 0.0)), 0, int(gated.sum())
+            return used, gated, np.sqrt(np.maximum(np.diag(self.cov)[:nv], 0.0)), 0, int(gated.sum()), 0.0, 0.0
         h = u[rows].reshape(-1, nv + n_f)  # (3k, n)
         r = residual[rows].reshape(-1)
         variance = np.repeat(self.variance[rows], 3)
@@ -139,7 +139,7 @@ class ParameterEKF(JerkEKF):
             r = np.concatenate([r, -(self._coupling @ self.model.difference(self._zero, self.q))])
             variance = np.concatenate([variance, self._coupling_variance])
         g = h @ p_zm.T  # cov(y, state) (3k + n_c, 3 nv + P_f)
-        s = g[:, np.r_[:nv, 3 * nv : 3 * nv + n_f]] @ h.T + np.diag(variance)
+        s = g[:, self._measured] @ h.T + np.diag(variance)
         chol = np.linalg.cholesky(s)
         white = np.linalg.solve(chol, np.column_stack([g, r]))  # L^-1 [G | r] (a small dense solve beats a triangular call's overhead here)
         white_g, white_r = white[:, :-1], white[:, -1]
@@ -155,9 +155,8 @@ class ParameterEKF(JerkEKF):
         self.va += dz[nv:x]
         self._dq[:] = dz[:nv]
         self._dp = dz[x:]
-        self._nis = float(white_r @ white_r)
-        self._logdet = 2.0 * float(np.sum(np.log(np.diag(chol))))
-        return used, gated, np.sqrt(np.maximum(np.diag(self.cov)[:nv], 0.0)), int(rows.size), int(gated.sum())
+        nis, logdet = float(white_r @ white_r), 2.0 * float(np.sum(np.log(np.diag(chol))))
+        return used, gated, np.sqrt(np.maximum(np.diag(self.cov)[:nv], 0.0)), int(rows.size), int(gated.sum()), nis, logdet
 
     def _apply(self, dq: Array) -> None:
         super()._apply(dq)

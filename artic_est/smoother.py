@@ -55,7 +55,7 @@ def rts_smooth(model: MarkerModel, history: History) -> Smoothed:
     q = np.array(history.q_filt)
     va = np.array(history.va_filt)
     cov = np.array(history.cov_filt)
-    psd = np.ascontiguousarray(history.jerk_psd if len(history.jerk_psd) else model.jerk_psd, dtype=float)
+    psd = np.ascontiguousarray(history.jerk_psd, dtype=float)
     delta = np.empty(3 * nv)
     for k in range(n - 2, -1, -1):
         if history.restart[k + 1]:

@@ -238,8 +238,7 @@ def track_recording(
     """
     if refine:
         head = data.head(REFINE_SECONDS)
-        options = {k: v for k, v in ekf_options.items() if k in ("jerk_psd", "marker_std", "gate_probability")}
-        model = refine_parameters(model, head.times, head.markers, **options).model
+        model = refine_parameters(model, head.times, head.markers, **ekf_options).model
     consider = refine if consider is None else consider
     filtered, ekf = filter_recording(
         model, data, None if smooth else output_hz, record=smooth, progress=progress, on_estimate=on_estimate,
