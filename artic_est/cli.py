@@ -561,7 +561,7 @@ def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--markers", required=True, metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
     flag("--frames", type=_frame_count, default=None, metavar="N|all",
          help="'all' (the default): the whole recording, the parameters that maximise the tracking filter's likelihood of "
-         f"every frame (consistent; about 1 s per second of 480 Hz finger data; by default the first {DEFAULT_CALIBRATION_S:g} s "
+         f"every frame (consistent; about 1 s per second of 480 Hz finger data, 5 s for the 26-DOF hand; by default the first {DEFAULT_CALIBRATION_S:g} s "
          "of a longer recording); or N frames chosen to span the motion, solved jointly with their poses (the paper: 20)")
     flag("--robust", nargs="?", const="huber", choices=["huber", "soft_l1", "cauchy"], default=None,
          help="robust loss on each marker's residual against outliers: huber (the default when given), soft_l1 or cauchy")
