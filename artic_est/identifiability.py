@@ -202,17 +202,19 @@ def identifiable_covariance(model: MarkerModel, information: Array, threshold: f
     return 0.5 * (cov + cov.T)
 
 
-def told_part(model: MarkerModel, delta: npt.ArrayLike, qs: Array | None = None) -> Array:
+def told_part(model: MarkerModel, delta: npt.ArrayLike, qs: Array | None = None, information: Array | None = None) -> Array:
     """A parameter change delta (P,) without its components along the directions markers cannot tell.
 
     Those directions are conventions of the config (where the zero pose puts a lone marker, the
     base about an axis nothing sees): a subject that differs from the config only there is the
     same subject with other zero angles. The projection is the prior-whitened one calibration sees,
-    at poses qs (default `spanning_poses` over the limits). Held parameters keep their change.
+    with the data's `information` (P, P) on p, default that of poses qs (default `spanning_poses`
+    over the limits). Held parameters keep their change.
     """
     delta = np.asarray(delta, dtype=float)
-    qs = spanning_poses(model, 200) if qs is None else qs
-    keep = identifiable_covariance(model, frame_information(model, model.p, qs), prior_only=True)  # S V V' S
+    if information is None:
+        information = frame_information(model, model.p, spanning_poses(model, 200) if qs is None else qs)
+    keep = identifiable_covariance(model, information, prior_only=True)  # S V V' S
     std = model.params.std
     free = std > 0
     out = delta.copy()

@@ -12,29 +12,34 @@ is the marginal likelihood of the markers given p under the motion model. Maximi
 the prior) is the prediction-error method: consistent, since no pose is fitted alone — each is
 predicted from the others. Here:
 
-- start: the joint MAP on a spread-out subset (fast, near the answer) and the jerk model tuned
+- start: the joint MAP on a spread-out subset (fast, near the answer) in the directions the data
+  tell; along the others (conventions: where the zero pose puts a lone marker) the input's values
+  stay, as the joint MAP drifts there (`identifiability.told_part`); the jerk model is tuned
   there by maximum likelihood;
-- variables: the identifiable directions only (`identifiability.identifiable_covariance`: the
-  ones left to the priors are conventions and stay), scaled by the subset's posterior std;
-- Gauss–Newton on the filter's whitened innovations: their Jacobian by forward differences (one
-  filter pass per direction), kept while the steps gain (a chord method, one pass a step) and
-  taken once more where they stop; a step is halved until the likelihood rises. The posterior
-  is the per-frame information at the filtered poses with the prior — a conservative bound (the
-  motion model tells more).
+- variables: the identifiable directions only, scaled by the subset's posterior std;
+- Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of the recording, then
+  all of it twice), each with the markers the filter uses at its start held (a pass with nothing
+  gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
+  changes it continuously) and the Jacobian by forward differences (one filter pass per direction, forked over
+  up to two processes), Broyden-updated between; a step is halved until the likelihood rises.
+  The posterior is the per-frame information at the filtered poses with the prior.
 
-Cost: about 2 (1 + directions) + 10 filter passes, linear in frames (the index finger: 27
-directions, 16 s for 10,000 frames).
+Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames (the
+index finger: 27 directions, about 25 s for 10,000 frames on 2 cores).
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
-from .ekf import JerkEKF
+from .ekf import LOG_2PI, JerkEKF
 from .identifiability import identified_directions
 from .model import MarkerModel
 
@@ -43,8 +48,8 @@ if TYPE_CHECKING:
 
 Array = npt.NDArray[np.float64]
 
-MAX_ITERATIONS = 10  # a chord iteration costs one or two filter passes
-MAX_JACOBIANS = 2  # each costs a filter pass per identifiable direction
+MAX_ITERATIONS = 10  # per stage; a step costs one or two filter passes
+MIN_STAGE_FRAMES = 2000  # a first stage on a quarter of the recording needs at least these
 STEP_TOLERANCE = 0.05  # a step below this many posterior stds in every direction has converged
 DIFFERENCE_STEP = 0.2  # forward-difference step, in the start's posterior stds
 
@@ -55,9 +60,9 @@ class RecordingFit:
 
     Attributes:
         params: Parameters (P,) at the maximum.
-        log_likelihood: The filter's log-likelihood of the recording there [-].
-        iterations: Gauss–Newton iterations.
-        passes: Filter passes over the recording.
+        log_likelihood: The filter's log-likelihood of the recording there, a gated marker as one at the gate [-].
+        iterations: Gauss–Newton steps.
+        passes: Filter passes over the recording (or part of it).
     """
 
     params: Array
@@ -67,11 +72,17 @@ class RecordingFit:
 
 
 class _InnovationEKF(JerkEKF):
-    """A JerkEKF that keeps each frame's predicted marker positions (and, asked, what whitens its innovation)."""
+    """A JerkEKF that keeps each frame's predicted marker positions (and, asked, what whitens its innovation).
+
+    Its `likelihood` counts a gated marker as one at the gate, so that it changes continuously as
+    a marker crosses the gate: the filter's own `log_likelihood` leaves a gated marker out, a jump
+    of several nats there, which a fit over p would chase.
+    """
 
     def __init__(self, model: MarkerModel, n_frames: int, keep_whitening: bool, **options) -> None:
         super().__init__(model, **options)
         self.frame = -1
+        self.gated_term = 0.0  # the gated markers' log-density at the gate, summed
         self.predicted = np.full((n_frames, model.n_markers, 3), np.nan)
         self.keep_whitening = keep_whitening
         if keep_whitening:
@@ -83,12 +94,20 @@ class _InnovationEKF(JerkEKF):
         if self.keep_whitening:
             self.p_qq[self.frame] = self.cov[: self.nv, : self.nv]  # before the update changes it
         out = super()._measure(t, frame)
+        gated = out[1]
+        if gated.any():
+            self.gated_term -= 0.5 * float(np.sum(self.gate + 3.0 * LOG_2PI + 3.0 * np.log(self.variance[gated])))
         positions, jac = self._predicted
         self.predicted[self.frame] = positions
         if self.keep_whitening:
             self.jacobians[self.frame] = jac
             self.used[self.frame] = out[0]
         return out
+
+    @property
+    def likelihood(self) -> float:
+        """The log-likelihood of the markers so far, a gated marker as one at the gate [-]."""
+        return self.log_likelihood + self.gated_term
 
 
 def _run(model: MarkerModel, times: Array, markers: Array, keep_whitening: bool, **options) -> _InnovationEKF:
@@ -123,6 +142,59 @@ class _Whitening:
         return np.concatenate(out) if out else np.zeros(0)
 
 
+def stages(n: int) -> list[int]:
+    """Frames of each Gauss–Newton stage over a recording of n frames.
+
+    A quarter of it first when that is long enough (cheap, and it comes near), then the whole of it
+    twice: the likelihood is flat along the weakly told directions (a lone distal marker's), and
+    a Jacobian carried from far stops short there — the second takes the Jacobian, the gating and
+    the whitening anew where the first stopped.
+    """
+    return ([n // 4] if n // 4 >= MIN_STAGE_FRAMES else []) + [n, n]
+
+
+class _Passes:
+    """Filter passes over (the first frames of) one recording at parameters p, forked into `workers` processes for a batch."""
+
+    def __init__(self, model: MarkerModel, times: Array, markers: Array, workers: int, options: dict) -> None:
+        self.model = model.with_params(model.p)  # a private copy: set_params never reaches the caller
+        self.times, self.markers, self.options = times, markers, options
+        self.count = 0
+        self.pool = None
+        if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
+            global _FORKED
+            _FORKED = self  # what the forked workers inherit
+            self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+
+    def run(self, p: Array, frames: int, held: npt.NDArray[np.bool_] | None = None, keep_whitening: bool = True) -> _InnovationEKF:
+        """The filter over the first `frames` frames at p; `held` (frames, M): only those markers, none gated (smooth in p)."""
+        self.count += 1
+        self.model.set_params(p)
+        if held is None:
+            return _run(self.model, self.times[:frames], self.markers[:frames], keep_whitening, **self.options)
+        chosen = np.where(held[..., None], self.markers[:frames], np.nan)
+        return _run(self.model, self.times[:frames], chosen, keep_whitening, **{**self.options, "gate_probability": 1.0})
+
+    def predictions(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> list[Array]:
+        """The predicted markers (frames, M, 3) of the held-marker pass at each p, in parallel where forked."""
+        if self.pool is None:
+            return [self.run(p, frames, held, keep_whitening=False).predicted for p in ps]
+        self.count += len(ps)
+        return list(self.pool.map(_forked_predictions, ps, [frames] * len(ps), [held] * len(ps)))
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown()
+
+
+_FORKED: _Passes | None = None
+
+
+def _forked_predictions(p: Array, frames: int, held: npt.NDArray[np.bool_]) -> Array:
+    assert _FORKED is not None
+    return _FORKED.run(p, frames, held, keep_whitening=False).predicted
+
+
 def fit_recording(
     model: MarkerModel,
     times: npt.ArrayLike,
@@ -130,15 +202,17 @@ def fit_recording(
     information: Array,
     iterations: int = MAX_ITERATIONS,
     progress=None,
+    workers: int | None = None,
     **options,
 ) -> RecordingFit:
     """Maximise the filter's log-likelihood of a recording plus the prior over the model's parameters.
 
-    Gauss–Newton on the whitened innovations (the prediction-error method): the Jacobian by
-    forward differences of the innovations (one filter pass per identifiable direction, through
-    the filter's own predictions; that pass's whitening and used markers held), kept while the
-    steps gain (a chord method: a pass or two per step), and taken anew once where they stop
-    (`MAX_JACOBIANS`); each step is halved until the filter's log-likelihood plus the prior rises.
+    Gauss–Newton on the whitened innovations (the prediction-error method), in `stages`: each
+    holds the markers the filter uses at its start (so a pass is smooth in p: none gated) and
+    their whitening, takes the Jacobian by forward differences (one filter pass per identifiable
+    direction, through the filter's own predictions), then steps with it, Broyden-updated from
+    every pass (a pass or two per step); a step is halved until the log-likelihood plus the prior
+    rises.
 
     Args:
         model: Its `p` is the start (e.g. a subset's joint MAP), its `params` the prior.
@@ -146,68 +220,65 @@ def fit_recording(
         markers: Frames (T, M, 3) [m], NaN = missing.
         information: The start's data information on p (P, P) (`CalibrationResult.information`):
             it says which directions the data tell, and scales them.
-        iterations: Most Gauss–Newton iterations.
+        iterations: Most Gauss–Newton steps per stage.
         progress: Optional `progress(stage, done, total)`.
+        workers: Processes for the Jacobian's passes (default: up to 2 of the machine's cores).
         **options: As `JerkEKF` (`jerk_psd` tuned to the recording, `marker_std`).
     """
     times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
-    work = model.with_params(model.p)  # a private copy: set_params below never reaches the caller
     prm = model.params
     directions, ratios = identified_directions(model, information)
     basis = directions / np.sqrt(1.0 + ratios)  # (P, r): each one posterior std of the start
     r = basis.shape[1]
+    if r == 0:
+        return RecordingFit(model.p.copy(), float("nan"), 0, 0)
+    unbasis = np.linalg.pinv(basis)
     free = prm.std > 0
     prior_info = np.zeros(len(prm.std))
     prior_info[free] = 1.0 / prm.std[free] ** 2
     prior_z = basis.T @ (prior_info[:, None] * basis)  # (r, r)
     lower, upper = prm.lower, prm.upper
-    passes = 0
-    if r == 0:
-        return RecordingFit(model.p.copy(), float("nan"), 0, 0)
 
-    def run(p: Array, keep_whitening: bool = False) -> _InnovationEKF:
-        nonlocal passes
-        passes += 1
-        work.set_params(p)
-        return _run(work, times, markers, keep_whitening, **options)
+    def objective(p: Array, ekf: _InnovationEKF) -> float:
+        return ekf.likelihood - 0.5 * float(np.sum(prior_info * (p - prm.values) ** 2))
 
-    def objective(p: Array, ekf: JerkEKF) -> float:
-        return ekf.log_likelihood - 0.5 * float(np.sum(prior_info * (p - prm.values) ** 2))
-
-    p = np.clip(model.p.copy(), lower, upper)
-    base = run(p, keep_whitening=True)
-    value = objective(p, base)
-    done, jacobians, need_jacobian, at_p = 0, 0, True, False
-    while done < iterations:
-        if need_jacobian:  # the Jacobian at p; kept for the next steps while they gain (a chord method)
-            whitening = _Whitening(base, markers)
+    passes = _Passes(model, times, markers, min(2, os.cpu_count() or 1) if workers is None else workers, options)
+    try:
+        p = np.clip(model.p.copy(), lower, upper)
+        steps = 0
+        for frames in stages(len(times)):
+            held = passes.run(p, frames).used.copy()
+            base = passes.run(p, frames, held)
+            value = objective(p, base)
+            whitening = _Whitening(base, markers[:frames])
             e = whitening.residuals(base.predicted)
-            jacobian = np.empty((len(e), r))
-            for j in range(r):
-                if progress is not None:
-                    progress("refining on the recording", j, r)
-                moved = run(np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper))
-                jacobian[:, j] = (whitening.residuals(moved.predicted) - e) / DIFFERENCE_STEP
-            jacobians, need_jacobian, at_p = jacobians + 1, False, True
-            metric = jacobian.T @ jacobian + prior_z
-        e = whitening.residuals(base.predicted)
-        gradient = jacobian.T @ e + basis.T @ (prior_info * (p - prm.values))  # of 1/2 |e|² + the prior's
-        step = -np.linalg.solve(metric, gradient)
-        done += 1
-        for _ in range(6):  # halve until the likelihood rises
-            trial = np.clip(p + basis @ step, lower, upper)
-            trial_run = run(trial, keep_whitening=True)
-            trial_value = objective(trial, trial_run)
-            if trial_value > value:
-                p, base, value, at_p = trial, trial_run, trial_value, False
-                break
-            step = 0.5 * step
-        small = bool(np.all(np.abs(step) <= STEP_TOLERANCE * np.sqrt(np.diag(np.linalg.inv(metric)))))
-        if at_p or small:  # no gain, or converged: done if the Jacobian was this point's, else take it here once more
-            if at_p or jacobians >= MAX_JACOBIANS:
-                break
-            need_jacobian = True
-    return RecordingFit(p, base.log_likelihood, done, passes)
+            if progress is not None:
+                progress("refining on the recording", 0, r)
+            moved = passes.predictions([np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper) for j in range(r)], frames, held)
+            jacobian = np.stack([(whitening.residuals(m) - e) / DIFFERENCE_STEP for m in moved], axis=1)
+            for _ in range(iterations):
+                metric = jacobian.T @ jacobian + prior_z
+                gradient = jacobian.T @ e + basis.T @ (prior_info * (p - prm.values))  # of 1/2 |e|² + the prior's
+                step = -np.linalg.solve(metric, gradient)
+                steps += 1
+                gained = False
+                for _ in range(6):  # halve until the likelihood rises
+                    trial = np.clip(p + basis @ step, lower, upper)
+                    trial_run = passes.run(trial, frames, held)
+                    trial_value = objective(trial, trial_run)
+                    moved_by = unbasis @ (trial - p)
+                    e_trial = whitening.residuals(trial_run.predicted)
+                    jacobian += np.outer(e_trial - e - jacobian @ moved_by, moved_by / float(moved_by @ moved_by))  # Broyden
+                    if trial_value > value:
+                        p, value, e, gained = trial, trial_value, e_trial, True
+                        break
+                    step = 0.5 * step
+                if not gained or np.all(np.abs(step) <= STEP_TOLERANCE * np.sqrt(np.diag(np.linalg.inv(metric)))):
+                    break
+        final = passes.run(p, len(times), keep_whitening=False)
+    finally:
+        passes.close()
+    return RecordingFit(p, final.likelihood, steps, passes.count)
 
 
 def filtered_poses(model: MarkerModel, times: Array, markers: Array, **options) -> tuple[Array, npt.NDArray[np.bool_]]:
@@ -238,8 +309,9 @@ def calibrate_recording(
     """`calibrate(model, markers, frames="all", times=times)`: every frame of a recording, consistently.
 
     The joint solve on `RECORDING_START_FRAMES` spread-out frames starts it (its diagnostics, frames
-    and poses are the result's), the jerk model is tuned there, then `fit_recording` maximises the
-    filter's likelihood of every frame. The posterior is the per-frame information at the filtered
+    and poses are the result's; its moves along the directions the data leave to the priors are
+    undone), the jerk model is tuned there, then `fit_recording` maximises the filter's
+    likelihood of every frame. The posterior is the per-frame information at the filtered
     poses of every frame the filter used, with the prior.
     """
     import time as wallclock
@@ -247,7 +319,7 @@ def calibrate_recording(
 
     from .calibration import DEFAULT_MIN_RANGE_RAD, _check_markers, calibrate, calibrated_model
     from .errors import CalibrationError
-    from .identifiability import frame_information, identifiable_covariance
+    from .identifiability import frame_information, identifiable_covariance, told_part
     from .sources.base import MarkerData
     from .tracking import tune_jerk_psd
 
@@ -261,7 +333,9 @@ def calibrate_recording(
         raise CalibrationError(
             f"times: give one non-decreasing time in s per frame ({len(markers)}), the recording's timestamps; or calibrate from N frames (--frames N)"
         )
-    begin = _with_prior_stds(first.model, model)  # at the start's estimate (its parametrisation), with the input's prior widths
+    # the start: the joint solve's estimate in the directions the data tell; the others (conventions) stay at the input's
+    start = np.clip(model.p + told_part(model, first.params - model.p, information=first.information), model.params.lower, model.params.upper)
+    begin = model.with_params(start, marker_std=first.model.config.marker_std)  # the input's prior; the noise the residuals show
     data = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0]))
     _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))
     psd = begin.jerk_psd * scale
@@ -289,14 +363,3 @@ def calibrate_recording(
         recording_frames=int(rows.sum()),
         solver_s=wallclock.perf_counter() - start,
     )
-
-
-def _with_prior_stds(calibrated: MarkerModel, prior: MarkerModel) -> MarkerModel:
-    """`calibrated` (its values, base pose and noise) with the prior stds of `prior`: a wide prior centred at the estimate."""
-    from dataclasses import replace
-
-    cfg, old = calibrated.config, prior.config
-    base = replace(cfg.base, prior=replace(cfg.base.prior, std_xyz=old.base.prior.std_xyz, std_rot=old.base.prior.std_rot))
-    segments = tuple(replace(s, std=o.std) for s, o in zip(cfg.segments, old.segments))
-    markers = tuple(replace(m, std=o.std) for m, o in zip(cfg.markers, old.markers))
-    return calibrated.with_params(calibrated.p, base=base, segments=segments, markers=markers)

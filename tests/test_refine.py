@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import copy
+
 import numpy as np
 import pytest
 import yaml
@@ -9,9 +11,10 @@ import yaml
 from artic_est.calibration import calibrate
 from artic_est.errors import CalibrationError, ConfigError
 from artic_est.ekf import JerkEKF
-from artic_est.identifiability import frame_information, told_part
+from artic_est.identifiability import DEFAULT_THRESHOLD, frame_information, told_part
 from artic_est.io import write_calibrated_yaml
 from artic_est.model import MarkerModel
+from artic_est.recording_calibration import _run, fit_recording
 from artic_est.refine import ParameterEKF
 from artic_est.sources import simulate
 from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd
@@ -174,3 +177,59 @@ def test_whole_recording_needs_increasing_times(finger):
     data, _ = simulate(finger, seconds=0.5, rate=100.0, seed=2)
     with pytest.raises(CalibrationError, match="times"):
         calibrate(finger, data.markers, frames="all", times=data.times[::-1])
+
+
+def test_whole_recording_calibration_keeps_the_configs_conventions(finger):
+    """Along the directions the data leave to the priors (where the zero pose puts a lone marker) the input's values stay.
+
+    The joint solve that starts the fit drifts there (the distal marker turned 17° about its joint in
+    one measured case: a 16° DIP bias); the start takes only its told part."""
+    truth = subject(finger)
+    data, _ = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=1, params=truth)
+    whole = calibrate(finger, data.markers, frames="all", times=data.times)
+    std = finger.params.std
+    free = std > 0
+    ratios, vectors = np.linalg.eigh(std[free, None] * whole.information[np.ix_(free, free)] * std[None, free])
+    conventions = vectors[:, ratios < DEFAULT_THRESHOLD]
+    assert conventions.shape[1] >= 1
+    moved = ((whole.params - finger.p)[free] / std[free]) @ conventions  # in prior stds
+    assert np.abs(moved).max() < 0.05, moved.round(3)
+
+
+def test_the_fit_forked_over_two_processes_equals_the_serial_one(finger):
+    truth = subject(finger)
+    data, _ = simulate(finger, seconds=2.0, rate=480.0, noise=0.003, occlusion=0.1, seed=4, params=truth)
+    start = calibrate(finger, data.markers, frames=100)
+    begin = finger.with_params(start.params)
+    serial = fit_recording(begin, data.times, data.markers, start.information, workers=1)
+    forked = fit_recording(begin, data.times, data.markers, start.information, workers=2)
+    assert serial.passes == forked.passes and serial.iterations >= 2
+    assert_close(forked.params, serial.params, atol=1e-12)
+    before = JerkEKF(begin)
+    for t, frame in data:
+        before.step(t, frame)
+    assert forked.log_likelihood > before.log_likelihood  # the fit raised the likelihood
+
+
+def test_the_fits_likelihood_counts_a_gated_marker_as_one_at_the_gate(finger):
+    """Moving a marker across the gate changes the fit's likelihood continuously (the filter's own jumps ~6 nats)."""
+    data, truth = simulate(finger, seconds=2.1, rate=480.0, noise=0.003, occlusion=0.1, seed=3)
+    settled = _run(finger, data.times[:960], data.markers[:960], False)
+    clean = truth.markers_clean[960] + 0.0
+
+    def change(shift_m: float) -> tuple[bool, float, float]:
+        trial, frame = copy.deepcopy(settled), clean.copy()
+        frame[3, 1] += shift_m
+        before, own = trial.likelihood, trial.log_likelihood
+        trial.frame = 959  # the last row it keeps
+        gated = bool(trial.step(float(data.times[960]), frame).gated[3])
+        return gated, trial.likelihood - before, trial.log_likelihood - own
+
+    inside, outside = 0.0, 0.05
+    assert not change(inside)[0] and change(outside)[0]
+    for _ in range(40):  # bisect to the gate
+        middle = 0.5 * (inside + outside)
+        inside, outside = (inside, middle) if change(middle)[0] else (middle, outside)
+    (_, used, used_own), (_, gated, gated_own) = change(inside), change(outside)
+    assert abs(gated - used) < 1.0
+    assert used_own - gated_own > 3.0  # the filter's own log-likelihood jumps there
