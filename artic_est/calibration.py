@@ -47,8 +47,9 @@ one line, the others a warning when their motion beyond that noise is small.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -58,6 +59,7 @@ import scipy.sparse
 from scipy.optimize import least_squares
 from scipy.stats import chi2
 
+from .config import vec3
 from .errors import CalibrationError
 from .identifiability import Direction, identifiable_covariance, prior_decided_directions
 from .ik import align_base, solve_ik
@@ -180,7 +182,9 @@ class CalibrationResult:
             scale, unit = (1000.0, "mm") if prm.units[k] == "m" else (180.0 / np.pi, "deg")
             flags = [
                 flag
-                for flag, on in (("held", self.covariance[k, k] == 0), ("prior-decided", self.prior_decided[k]), ("at bound", self.at_bound[k]))
+                for flag, on in (
+                    ("held", self.covariance[k, k] == 0), ("prior-decided", self.prior_decided[k]), ("at bound", self.at_bound[k])
+                )
                 if on
             ]
             lines.append(
@@ -211,7 +215,8 @@ def _check_markers(model: MarkerModel, markers: npt.ArrayLike) -> Array:
     m = model.n_markers
     if markers.ndim != 3 or markers.shape[1:] != (m, 3):
         raise CalibrationError(
-            f"markers: shape {markers.shape} is not (T, M={m}, 3); give one (M, 3) frame per row, markers in the model's order {list(model.marker_names)}"
+            f"markers: shape {markers.shape} is not (T, M={m}, 3); give one (M, 3) frame per row, "
+            f"markers in the model's order {list(model.marker_names)}"
         )
     if markers.shape[0] == 0:
         raise CalibrationError("markers: no frames; give a recording of at least a few frames")
@@ -223,7 +228,8 @@ def _check_markers(model: MarkerModel, markers: npt.ArrayLike) -> Array:
     never = [n for n, s in zip(model.marker_names, seen.any(axis=0)) if not s]
     if never:
         raise CalibrationError(
-            f"markers: model marker(s) {never} have no data in any frame, so calibration cannot place them; record them or remove them from the config"
+            f"markers: model marker(s) {never} have no data in any frame, so calibration cannot place them; "
+            "record them or remove them from the config"
         )
     return markers
 
@@ -235,7 +241,9 @@ def _frame_indices(model: MarkerModel, markers: Array, frames, progress: Progres
             raise CalibrationError(f"frames: '{frames}' is not a frame count; give a number, 'all', or a list of frame indices")
         usable = np.flatnonzero((~np.isnan(markers).any(axis=2)).sum(axis=1) >= min_visible_markers(model))
         if usable.size == 0:
-            raise CalibrationError(f"markers: no frame sees {min_visible_markers(model)} or more markers, which a frame needs to tell its pose")
+            raise CalibrationError(
+                f"markers: no frame sees {min_visible_markers(model)} or more markers, which a frame needs to tell its pose"
+            )
         if progress is not None:
             progress("seeding poses", 0, 1)
         return usable.astype(np.int64), seed_poses(model, markers[usable])
@@ -290,7 +298,7 @@ class _Problem:
         self.prior = model.params.values.copy()
         self.p_held = model.p.copy()
         self.prior_rows = 1.0 / model.params.std[free]  # (n_free,) 1 / prior std
-        self.visible = ~np.isnan(markers).any(axis=2)  # (N, M)
+        self.visible: npt.NDArray[np.bool_] = ~np.any(np.isnan(markers), axis=2)  # (N, M)
         self.frame_of, self.marker_of = np.nonzero(self.visible)  # (K,) each
         self.target = markers[self.frame_of, self.marker_of]  # (K, 3) [m]
         self.inv_sigma = 1.0 / model.marker_std[self.marker_of]  # (K,) [1/m]
@@ -634,7 +642,7 @@ def _solve(
         lower, upper = pre.bounds()
         count = [0]
 
-        def jacobian(z: Array, pre: _Preconditioned = pre) -> scipy.sparse.csr_matrix:
+        def jacobian(z: Array, pre: _Preconditioned = pre, count: list[int] = count, used: int = used) -> scipy.sparse.csr_matrix:
             count[0] += 1
             if progress is not None:
                 progress("solving", min(used + count[0], budget), budget)
@@ -781,7 +789,10 @@ def calibrate(
             f"the marker residuals are {noise_ratio:.2f} x the configured noise (about {1000 * noise_ratio * configured:.1f} mm "
             f"against noise.marker_std {1000 * configured:.1f} mm): the posterior stds assume the configured noise, the "
             "joint motion checks use the residuals' level; "
-            + ("set noise.marker_std nearer the data's" if noise_ratio < 1 else "check noise.marker_std, outliers (robust loss) or the model")
+            + (
+                "set noise.marker_std nearer the data's" if noise_ratio < 1
+                else "check noise.marker_std, outliers (robust loss) or the model"
+            )
         )
     # per-frame pose noise at the residuals' level; the median: a few near-blind frames must not hide the motion
     noise_var = noise_ratio**2 * np.median(pose_var, axis=0)  # (nv,)
@@ -854,7 +865,8 @@ def _marker_noise(problem: _Problem, x: Array, residuals: Array) -> Array:
 
 # where the data put a fixed base -----------------------------------------------------------------
 
-_BASE_PRIOR_SIGMAS = 3.0  # a prior further than this many stds from the data's base pose is re-centred
+_BASE_PRIOR_SIGMAS = 3.0  # a prior further than this many stds from the data's base pose is re-centred ...
+_BASE_PRIOR_FIT_NOISES = 3.0  # ... unless the markers fit with the base at the prior to this many marker stds (RMS)
 _BASE_ALIGN_FRAMES = 8
 _BASE_ALIGN_STARTS = 6
 
@@ -864,8 +876,11 @@ def _base_prior_from_data(model: MarkerModel, markers: Array) -> tuple[MarkerMod
 
     Recordings come in the capture system's frame, rarely the URDF's. The model is solved as if its
     base were floating (IK from rigidly aligned starts, the best of several joint starts) on a few
-    frames; the root pose that fits best is compared with `base.prior`. Beyond
-    `_BASE_PRIOR_SIGMAS` stds the prior cannot be meant: its mean moves there (stds kept), with a warning.
+    frames; the root pose that fits best is compared with `base.prior`. When the markers do not fit
+    with the base at the prior (RMS above `_BASE_PRIOR_FIT_NOISES` marker stds: a tight, calibrated
+    prior is meant even where the aligned root, weakly told about the finger's axis, lies many of
+    its stds away) and the root is beyond `_BASE_PRIOR_SIGMAS` stds, the prior cannot be meant:
+    its mean moves there (stds kept), with a warning.
     """
     prm = model.params
     if model.floating or prm.base.stop == prm.base.start:
@@ -878,12 +893,17 @@ def _base_prior_from_data(model: MarkerModel, markers: Array) -> tuple[MarkerMod
     floating = MarkerModel(replace(config, base=replace(config.base, mode="floating"), covariance=None), model.p[prm.base.stop :])
     rng = np.random.default_rng(0)
     best_rms, best_root = np.inf, None
+    fixed_rms = []  # per frame, the best fit with the base at its prior
     for k in candidates[np.linspace(0, candidates.size - 1, min(_BASE_ALIGN_FRAMES, candidates.size)).astype(int)]:
         starts = [floating.neutral()] + [floating.random_configuration(rng, margin=0.1) for _ in range(_BASE_ALIGN_STARTS - 1)]
         for q0 in starts:
             fit = solve_ik(floating, markers[k], q0=align_base(floating, markers[k], q0))
             if fit.rms_m < best_rms:
                 best_rms, best_root = fit.rms_m, pin.XYZQUATToSE3(fit.q[:7])
+        fixed_rms.append(min(solve_ik(model, markers[k], q0=q0[7:]).rms_m for q0 in starts))
+    assert best_root is not None  # some candidate frame's fit has a finite RMS
+    if np.median(fixed_rms) <= _BASE_PRIOR_FIT_NOISES * float(np.max(model.marker_std)):
+        return model.with_params(model.p), None  # the markers fit with the base at its prior: it is meant
     prior = config.base.prior
     prior_rot = pin.rpy.rpyToMatrix(np.array(prior.rpy))
     offset = np.abs(best_root.translation - np.array(prior.xyz)) / np.maximum(prior.std_xyz, 1e-12)
@@ -891,8 +911,8 @@ def _base_prior_from_data(model: MarkerModel, markers: Array) -> tuple[MarkerMod
     sigmas = max(offset.max(), turn.max())
     if sigmas <= _BASE_PRIOR_SIGMAS:
         return model.with_params(model.p), None
-    xyz = tuple(float(v) for v in best_root.translation)
-    rpy = tuple(float(v) for v in pin.rpy.matrixToRpy(best_root.rotation))
+    xyz = vec3(best_root.translation)
+    rpy = vec3(pin.rpy.matrixToRpy(best_root.rotation))
     values = model.p.copy()
     values[0:3], values[3:6] = xyz, 0.0
     moved = model.with_params(values, base=replace(config.base, prior=replace(prior, xyz=xyz, rpy=rpy)))
@@ -908,7 +928,10 @@ def _base_prior_from_data(model: MarkerModel, markers: Array) -> tuple[MarkerMod
 
 
 def _joint_spans(model: MarkerModel) -> Array:
-    """Width (n_joints,) of each tracked joint's limits [rad] or [m]: 2π for a continuous joint, the body's size for an unbounded prismatic one."""
+    """Width (n_joints,) of each tracked joint's limits [rad] or [m].
+
+    2π for a continuous joint, the body's size for an unbounded prismatic one.
+    """
     out = np.empty(len(model.joint_names))
     for n, name in enumerate(model.joint_names):
         joint = model.pin_model.joints[model.pin_model.getJointId(name)]
@@ -976,7 +999,8 @@ def _motion_warnings(model: MarkerModel, ranges: Array, undetermined: npt.NDArra
                 )
         elif span < min_range_rad:
             warnings.append(
-                f"joint '{name}' moves only {np.degrees(span):.1f} deg beyond its pose noise over the frames used (< {np.degrees(min_range_rad):.0f} deg): "
+                f"joint '{name}' moves only {np.degrees(span):.1f} deg beyond its pose noise over the frames used "
+                f"(< {np.degrees(min_range_rad):.0f} deg): "
                 "what its motion would reveal is left to the priors; record a wider motion or more frames"
             )
     return warnings
@@ -997,7 +1021,7 @@ def calibrated_model(
     prm = model.params
     std = np.sqrt(np.maximum(np.diag(covariance), 0.0))
     values = p.copy()
-    changes = {}
+    changes: dict[str, Any] = {}  # ModelConfig fields by name
     if not model.floating:
         r = p[3:6]
         rotation = pin.rpy.rpyToMatrix(np.array(cfg.base.prior.rpy)) @ pin.exp3(r)
@@ -1006,10 +1030,10 @@ def calibrated_model(
         std_rot[prm.std[3:6] == 0] = 0.0  # a held rotation stays held
         prior = replace(
             cfg.base.prior,
-            xyz=tuple(float(v) for v in p[0:3]),
-            rpy=tuple(float(v) for v in pin.rpy.matrixToRpy(rotation)),
-            std_xyz=tuple(float(s) for s in std[0:3]),
-            std_rot=tuple(float(s) for s in std_rot),
+            xyz=vec3(p[0:3]),
+            rpy=vec3(pin.rpy.matrixToRpy(rotation)),
+            std_xyz=vec3(std[0:3]),
+            std_rot=vec3(std_rot),
         )
         changes["base"] = replace(cfg.base, prior=prior)
         values[3:6] = 0.0
@@ -1022,7 +1046,7 @@ def calibrated_model(
     )
     offsets, offset_std = p[prm.offsets].reshape(-1, 3), std[prm.offsets].reshape(-1, 3)
     changes["markers"] = tuple(
-        replace(m, offset=tuple(float(v) for v in o), std=float(e.max())) for m, o, e in zip(cfg.markers, offsets, offset_std)
+        replace(m, offset=vec3(o), std=float(e.max())) for m, o, e in zip(cfg.markers, offsets, offset_std)
     )
     if marker_std is not None:  # at most halving the configured noise: the frames used fit better than the others will
         changes["marker_std"] = tuple(

@@ -7,13 +7,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
-from typing import Callable, Sequence
-
-import numpy as np
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 from .errors import ArticError
-from .model import MarkerModel, plugin_config_path
+
+if TYPE_CHECKING:  # the heavy modules load in the commands that use them: --help stays fast
+    import numpy as np
+
+    from .model import MarkerModel
+    from .viz import LiveView, MeshcatServer
 
 Arguments = Callable[[argparse.ArgumentParser], None]
 Runner = Callable[[argparse.Namespace], int]
@@ -40,6 +45,8 @@ def add_model_arguments(parser: argparse.ArgumentParser, required: bool = True) 
 
 def load_model(args: argparse.Namespace) -> MarkerModel:
     """The model the --config / --urdf / --plugin flags name."""
+    from .model import MarkerModel, plugin_config_path
+
     if getattr(args, "config", None):
         return MarkerModel.from_yaml(args.config)
     if getattr(args, "urdf", None):
@@ -52,6 +59,8 @@ def load_model(args: argparse.Namespace) -> MarkerModel:
 
 def describe(model: MarkerModel) -> dict:
     """The model as plain data: nq, nv, joints, markers, parameters, base."""
+    import numpy as np
+
     pm = model.pin_model
     joints = []
     for name in model.joint_names:
@@ -104,6 +113,8 @@ def _fmt(x: float | None, scale: float = 1.0, width: int = 8, digits: int = 1) -
 
 def print_description(info: dict) -> None:
     """A readable table of `describe`'s output: limits in degrees, offsets in mm."""
+    import numpy as np
+
     p = print
     p(f"model {info['name']}: {info['urdf']}")
     p(f"base: link {info['base']['link']}, mode {info['base']['mode']}; nq {info['nq']}, nv {info['nv']}")
@@ -175,8 +186,6 @@ def _simulate_arguments(parser: argparse.ArgumentParser) -> None:
 
 @command("simulate", "simulated motion capture: write a markers file and its truth", _simulate_arguments)
 def run_simulate(args: argparse.Namespace) -> int:
-    import os
-
     from .sources.files import write_markers
     from .sources.sim import simulate, truth_path, write_truth
 
@@ -203,7 +212,7 @@ def run_simulate(args: argparse.Namespace) -> int:
 
 # track ------------------------------------------------------------------------------------------
 
-EMBEDDED_DEMO = {"seconds": 10.0, "rate": 480.0, "noise": 0.003, "occlusion": 0.1, "seed": 0}
+EMBEDDED_DEMO: dict[str, Any] = {"seconds": 10.0, "rate": 480.0, "noise": 0.003, "occlusion": 0.1, "seed": 0}
 TUNE_SECONDS = 20.0
 
 
@@ -240,6 +249,8 @@ def progress_bar(label: str) -> Callable[[int, int], None]:
 
 def print_track_summary(model: MarkerModel, track, errors: np.ndarray | None) -> None:
     """Per tangent coordinate: RMSE and 2-sigma coverage against a truth (degrees or mm), and the speed."""
+    import numpy as np
+
     used = track.used.sum(axis=1)
     gated = int(track.gated.sum())
     print(f"{len(track)} rows, {track.us_per_frame:.1f} µs per marker frame (filter), "
@@ -264,8 +275,6 @@ def print_track_summary(model: MarkerModel, track, errors: np.ndarray | None) ->
 
 @command("track", "estimate joint angles from markers (the main job)", _track_arguments)
 def run_track(args: argparse.Namespace) -> int:
-    import os
-
     from .io import check_angles_path, write_angles
     from .sources.files import check_scale, read_markers
     from .sources.sim import read_truth, simulate, truth_path
@@ -317,7 +326,7 @@ class StopOnSignals:
         self.stop = stop
         self.previous: dict = {}
 
-    def __enter__(self) -> "StopOnSignals":
+    def __enter__(self) -> StopOnSignals:
         import signal
 
         for sig in (signal.SIGINT, signal.SIGTERM):
@@ -337,7 +346,8 @@ def add_stream_arguments(parser: argparse.ArgumentParser, out: argparse._Mutuall
     flag = parser.add_argument
     flag("--format", choices=("binary", "json", "json-names"), default="binary", help="with --stream: datagram form (default binary)")
     flag("--loss", type=float, default=0.0, metavar="P", help="with --stream: probability a frame is not sent (for tests; default 0)")
-    flag("--garbage", type=float, default=0.0, metavar="P", help="with --stream: probability a malformed datagram follows a frame (for tests)")
+    flag("--garbage", type=float, default=0.0, metavar="P",
+         help="with --stream: probability a malformed datagram follows a frame (for tests)")
 
 
 def run_stream(args: argparse.Namespace, data) -> int:
@@ -394,11 +404,11 @@ class Viewers:
 
     def __init__(self, args: argparse.Namespace, model: MarkerModel) -> None:
         self.args, self.model = args, model
-        self.server = None
-        self.view = None
-        self.on_estimate = None
+        self.server: MeshcatServer | None = None
+        self.view: LiveView | None = None
+        self.on_estimate: Callable[..., None] | None = None
 
-    def __enter__(self) -> "Viewers":
+    def __enter__(self) -> Viewers:
         if self.args.viz or self.args.replay:
             from .viz import LiveView, MeshcatServer
 
@@ -429,8 +439,8 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     """track --source udp://...: filter datagrams until SIGINT / SIGTERM / --seconds / idle, then write."""
     import threading
 
-    from .io import write_angles
     from .ekf import JerkEKF
+    from .io import write_angles
     from .sources.udp import UdpPublisher, UdpSource
     from .tracking import filter_source, make_filter
 
@@ -440,7 +450,9 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     consider = model.param_covariance is not None and args.consider
     ekf = make_filter(model, consider=consider, refine=args.refine)
     nv = model.nv
-    with StopOnSignals(stop), UdpSource(args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop) as source:
+    with StopOnSignals(stop), UdpSource(
+        args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop
+    ) as source:
         with Viewers(args, model) as viewers:
             publisher = UdpPublisher(args.publish, model.nq, model.nv) if args.publish else None
             view = viewers.view
@@ -503,7 +515,8 @@ def _preview_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--wait", action="store_true", help="wait until a browser opens the page before sweeping")
 
 
-@command("preview", "show a model in MeshCat: zero pose, markers, frame names, then each joint swept through its limits", _preview_arguments)
+@command("preview", "show a model in MeshCat: zero pose, markers, frame names, then each joint swept through its limits",
+         _preview_arguments)
 def run_preview(args: argparse.Namespace) -> int:
     import threading
 
@@ -536,8 +549,6 @@ def _plot_arguments(parser: argparse.ArgumentParser) -> None:
 
 @command("plot", "figures: angles with ±2σ, error and covariance norm (angles file) or calibration bars (calibrated YAML)", _plot_arguments)
 def run_plot(args: argparse.Namespace) -> int:
-    import os
-
     from .plots import check_figure_path, plot_angles, plot_calibration, read_angles
     from .sources.sim import read_truth
 
@@ -558,11 +569,13 @@ def run_plot(args: argparse.Namespace) -> int:
 def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     add_model_arguments(parser)
     flag = parser.add_argument
-    flag("--markers", required=True, metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
+    flag("--markers", required=True, metavar="FILE",
+         help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
     flag("--frames", type=_frame_count, default=None, metavar="N|all",
          help="'all' (the default): the whole recording, the parameters that maximise the tracking filter's likelihood of "
-         f"every frame (consistent; about 1 s per second of 480 Hz finger data, 5 s for the 26-DOF hand; by default the first {DEFAULT_CALIBRATION_S:g} s "
-         "of a longer recording); or N frames chosen to span the motion, solved jointly with their poses (the paper: 20)")
+         "every frame (consistent; about 1.5 s per second of 480 Hz finger data, 10 s for the 26-DOF hand; "
+         f"by default the first {DEFAULT_CALIBRATION_S:g} s of a longer recording); "
+         "or N frames chosen to span the motion, solved jointly with their poses (the paper: 20)")
     flag("--robust", nargs="?", const="huber", choices=["huber", "soft_l1", "cauchy"], default=None,
          help="robust loss on each marker's residual against outliers: huber (the default when given), soft_l1 or cauchy")
     flag("--robust-scale", type=float, default=None, metavar="M",
@@ -643,6 +656,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point: run a sub-command; an ArticError becomes one line on stderr and exit code 2."""
+    if "numpy" not in sys.modules:
+        # Every matrix here is small (at most a few hundred rows): BLAS threads only add overhead
+        # (3x in calibration, 11x in the smoother on the hand). Set the variable yourself to override.
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     args = build_parser().parse_args(argv)
     from .kernels import compiled
 

@@ -11,9 +11,10 @@ from __future__ import annotations
 import difflib
 import math
 import re
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, NoReturn
 
 import numpy as np
 import yaml
@@ -28,6 +29,12 @@ DEFAULT_PRISMATIC_JERK_PSD = 10.0  # m^2/s^5
 DEFAULT_BASE_XYZ_JERK_PSD = 10.0  # m^2/s^5
 DEFAULT_PREDICT_HZ = 1000.0
 Vec3 = tuple[float, float, float]
+
+
+def vec3(values: Iterable[float]) -> Vec3:
+    """Three numbers as a Vec3 of floats (ValueError unless there are exactly three)."""
+    x, y, z = (float(v) for v in values)
+    return x, y, z
 
 
 @dataclass(frozen=True)
@@ -124,7 +131,7 @@ class _Checker:
     def __init__(self, path: Path | str) -> None:
         self.path = path
 
-    def fail(self, key: str, message: str) -> None:
+    def fail(self, key: str, message: str) -> NoReturn:
         raise ConfigError(f"{self.path}: {key}: {message}")
 
     def keys(self, mapping: Any, allowed: tuple[str, ...], where: str) -> dict:
@@ -159,8 +166,8 @@ class _Checker:
 
     def vector_or_scalar(self, value: Any, key: str) -> Vec3:
         if isinstance(value, (list, tuple)):
-            return self.vector(value, key)  # type: ignore[return-value]
-        return (self.number(value, key),) * 3  # type: ignore[return-value]
+            return vec3(self.vector(value, key))
+        return (self.number(value, key),) * 3
 
     def name_in(self, value: Any, valid: tuple[str, ...], key: str, what: str) -> str:
         if value not in valid:
@@ -285,20 +292,32 @@ def _parse_covariance(check: _Checker, calibration: dict) -> tuple[tuple[str, ..
         return None
     names = calibration.get("parameter_names")
     if not isinstance(names, list) or not all(isinstance(n, str) for n in names) or len(set(names)) != len(names):
-        check.fail("calibration.parameter_names", "give the list of parameter names (each once) the covariance's rows follow, as calibrate writes it")
+        check.fail(
+            "calibration.parameter_names",
+            "give the list of parameter names (each once) the covariance's rows follow, as calibrate writes it",
+        )
     rows = calibration["covariance"]
     n = len(names)
     if not isinstance(rows, list) or len(rows) != n or not all(isinstance(r, list) and len(r) == n for r in rows):
-        check.fail("calibration.covariance", f"is not a {n} x {n} list of rows (one per parameter name); re-run calibrate or delete the key")
+        check.fail(
+            "calibration.covariance", f"is not a {n} x {n} list of rows (one per parameter name); re-run calibrate or delete the key"
+        )
     matrix = np.array([[check.number(v, f"calibration.covariance[{i}][{j}]") for j, v in enumerate(r)] for i, r in enumerate(rows)])
     scale = float(np.max(np.abs(matrix))) if n else 0.0
     if not np.allclose(matrix, matrix.T, rtol=1e-6, atol=1e-12 * scale):
         check.fail("calibration.covariance", "is not symmetric; re-run calibrate or delete the key")
     held = np.diag(matrix) == 0
     if np.any(matrix[held] != 0):
-        check.fail("calibration.covariance", f"parameter '{names[int(np.flatnonzero(held)[0])]}' has zero variance but non-zero covariances; re-run calibrate or delete the key")
+        check.fail(
+            "calibration.covariance",
+            f"parameter '{names[int(np.flatnonzero(held)[0])]}' has zero variance but non-zero covariances; "
+            "re-run calibrate or delete the key",
+        )
     if n and np.linalg.eigvalsh(matrix).min() < -1e-7 * scale:  # rounding of a semi-definite matrix
-        check.fail("calibration.covariance", "is not positive semi-definite (a variance is negative or the matrix was edited); re-run calibrate or delete the key")
+        check.fail(
+            "calibration.covariance",
+            "is not positive semi-definite (a variance is negative or the matrix was edited); re-run calibrate or delete the key",
+        )
     return tuple(names), matrix
 
 
@@ -330,8 +349,8 @@ def _parse_base(check: _Checker, value: Any, info: UrdfInfo) -> BaseConfig:
         link=link,
         mode=mode,
         prior=BasePrior(
-            xyz=check.vector(prior.get("xyz", defaults.xyz), "base.prior.xyz"),  # type: ignore[arg-type]
-            rpy=check.vector(prior.get("rpy", defaults.rpy), "base.prior.rpy"),  # type: ignore[arg-type]
+            xyz=vec3(check.vector(prior.get("xyz", defaults.xyz), "base.prior.xyz")),
+            rpy=vec3(check.vector(prior.get("rpy", defaults.rpy), "base.prior.rpy")),
             std_xyz=std_xyz,
             std_rot=std_rot,
         ),
@@ -358,7 +377,7 @@ def _parse_segment(check: _Checker, value: Any, i: int, joints: tuple[str, ...],
         check.fail(f"{where}.min", f"min {lo} > max {hi}; swap them")
     if not lo <= init <= hi:
         check.fail(f"{where}.init", f"init {init} is outside [min {lo}, max {hi}]; move it inside")
-    return SegmentConfig(joint, tuple(a / norm for a in axis), init, lo, hi, check.std(value["std"], f"{where}.std"))  # type: ignore[arg-type]
+    return SegmentConfig(joint, vec3(a / norm for a in axis), init, lo, hi, check.std(value["std"], f"{where}.std"))
 
 
 def _parse_markers(check: _Checker, value: Any, info: UrdfInfo) -> tuple[MarkerConfig, ...]:
@@ -379,7 +398,7 @@ def _parse_markers(check: _Checker, value: Any, info: UrdfInfo) -> tuple[MarkerC
             spec = {"link": urdf_markers[name][0], "offset": list(urdf_markers[name][1]), **spec}
         link = check.name_in(spec["link"], info.links, f"{where}.link", "link")
         offset = check.vector(spec.get("offset", [0.0, 0.0, 0.0]), f"{where}.offset")
-        markers.append(MarkerConfig(str(name), link, offset, check.std(spec.get("std", DEFAULT_OFFSET_STD_M), f"{where}.std")))  # type: ignore[arg-type]
+        markers.append(MarkerConfig(str(name), link, vec3(offset), check.std(spec.get("std", DEFAULT_OFFSET_STD_M), f"{where}.std")))
     return tuple(markers)
 
 

@@ -281,7 +281,7 @@ class JerkEKF:
         """(Re)start the track at the IK pose of this frame; velocities zero, wide covariance."""
         if self.time is not None and t < self.time:
             raise TrackingError(f"time goes backwards: {t} s after {self.time} s; give frames in time order")
-        visible = ~np.isnan(frame).any(axis=1)
+        visible: npt.NDArray[np.bool_] = ~np.any(np.isnan(frame), axis=1)
         if not visible.any():
             if self.initialized:
                 return self.predict(t)
@@ -323,6 +323,7 @@ class JerkEKF:
 
     def _record(self, t: float, dt: float, q_pred, va_pred, cov_pred, restart: bool) -> None:
         h = self.history
+        assert h is not None  # recorded only with a history
         h.time.append(t)
         h.dt.append(dt)
         h.q_pred.append(q_pred)

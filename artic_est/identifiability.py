@@ -53,7 +53,7 @@ class Direction:
         return f"{moved}{joints} (data/prior information {self.ratio:.3f})"
 
 
-def frame_information(model: MarkerModel, p: Array, qs: Array, visible: Array | None = None) -> Array:
+def frame_information(model: MarkerModel, p: Array, qs: Array, visible: npt.NDArray[np.bool_] | Array | None = None) -> Array:
     """Fisher information on p (P, P) of frames at poses qs (N, nq), poses eliminated (couplings included).
 
     Args:
@@ -84,7 +84,7 @@ def spanning_poses(model: MarkerModel, n: int = DEFAULT_FRAMES, seed: int = 0) -
 def prior_decided_directions(
     model: MarkerModel,
     qs: Array | None = None,
-    visible: Array | None = None,
+    visible: npt.NDArray[np.bool_] | Array | None = None,
     threshold: float = DEFAULT_THRESHOLD,
     information: Array | None = None,
 ) -> list[Direction]:
@@ -138,7 +138,7 @@ def _varimax(vectors: Array) -> Array:
     return vectors @ rotation
 
 
-def _compensating_joints(model: MarkerModel, qs: Array, free: Array, dp_free: Array) -> list[tuple[str, ...]]:
+def _compensating_joints(model: MarkerModel, qs: Array, free: npt.NDArray[np.intp], dp_free: Array) -> list[tuple[str, ...]]:
     """For each parameter change dp (columns of dp_free (n_free, k)): the joints whose values move most
     (least squares, couplings included) to cancel it."""
     n, k = len(qs), dp_free.shape[1]
@@ -150,7 +150,7 @@ def _compensating_joints(model: MarkerModel, qs: Array, free: Array, dp_free: Ar
     moved = np.concatenate([jp.reshape(n, -1, len(model.p)) @ dp, np.zeros((n, len(coupling), k))], axis=1)
     shift = np.mean(np.abs(np.linalg.pinv(jq, rcond=1e-10) @ -moved), axis=0)  # (nv, k)
     columns = [model.joint_tangent_index(name) for name in model.joint_names]
-    out = []
+    out: list[tuple[str, ...]] = []
     for s in shift.T:
         if s.max() < 1e-3:
             out.append(())
@@ -181,7 +181,9 @@ def identified_directions(model: MarkerModel, information: Array, threshold: flo
     return out, ratios[keep]
 
 
-def identifiable_covariance(model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD, prior_only: bool = False) -> Array:
+def identifiable_covariance(
+    model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD, prior_only: bool = False
+) -> Array:
     """The parameters' covariance (P, P) without the directions the data leaves to the priors.
 
     In the prior-whitened parameters (p_k / std_k) the data's information has eigenvectors v_j

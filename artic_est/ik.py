@@ -84,16 +84,16 @@ def solve_ik(
         return r, jac[visible].reshape(-1, model.nv) * weights[:, None]
 
     r, jac = residual_and_jacobian(q)
-    cost = r @ r
+    cost = float(r @ r)
     it = 0
-    for it in range(1, iterations + 1):
+    for it in range(1, iterations + 1):  # noqa: B007 - `it` is read after the loop: the iterations taken
         hessian = jac.T @ jac
         hessian[np.diag_indices_from(hessian)] += damping * (1.0 + np.diag(hessian))
         step = -np.linalg.solve(hessian, jac.T @ r)
         for _ in range(8):  # step halving keeps every accepted step a descent
             q_new = model.clip(model.integrate(q, step))
             r_new, jac_new = residual_and_jacobian(q_new)
-            cost_new = r_new @ r_new
+            cost_new = float(r_new @ r_new)
             if cost_new <= cost:
                 break
             step *= 0.5

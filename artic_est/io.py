@@ -72,7 +72,7 @@ def write_angles_csv(path: str | os.PathLike, model: MarkerModel, track: Track, 
 
 def write_angles_npz(path: str | os.PathLike, model: MarkerModel, track: Track, degrees: bool = False) -> None:
     """The CSV's columns plus q, qd, qdd, q_std, the q covariance q_cov (K, nv, nv), used/gated masks and the names, as NPZ."""
-    columns = angle_columns(model, track, degrees)
+    columns: dict[str, Any] = angle_columns(model, track, degrees)  # Any: np.savez's typed allow_pickle keyword would take **columns
     with atomic_output(path) as tmp:
         np.savez(
             tmp,
@@ -141,7 +141,7 @@ def _number(x: float) -> float:
     return float(f"{float(x):.6g}")
 
 
-def _flow(values) -> "_FlowList":
+def _flow(values) -> _FlowList:
     return _FlowList(values)
 
 
@@ -156,7 +156,7 @@ class _Dumper(yaml.SafeDumper):
 _Dumper.add_representer(_FlowList, lambda dumper, data: dumper.represent_sequence("tag:yaml.org,2002:seq", data, flow_style=True))
 
 
-def calibrated_config_dict(result: "CalibrationResult", path: str | os.PathLike, config: ModelConfig | None = None) -> dict[str, Any]:
+def calibrated_config_dict(result: CalibrationResult, path: str | os.PathLike, config: ModelConfig | None = None) -> dict[str, Any]:
     """The calibrated YAML as a mapping, for a file at `path`.
 
     Args:
@@ -207,7 +207,9 @@ def calibrated_config_dict(result: "CalibrationResult", path: str | os.PathLike,
     out["noise"] = {"marker_std": marker_std, "jerk_psd": {k: float(v) for k, v in config.jerk_psd.items()}}
     out["rates"] = {"predict_hz": float(config.predict_hz)}
     if config.couplings:
-        out["couplings"] = [{"joint": c.joint, "follows": c.follows, "ratio": float(c.ratio), "std": float(c.std)} for c in config.couplings]
+        out["couplings"] = [
+            {"joint": c.joint, "follows": c.follows, "ratio": float(c.ratio), "std": float(c.std)} for c in config.couplings
+        ]
     out["calibration"] = {
         "frames": _flow(int(i) for i in result.frames),
         "rms_m": {n: _metres(r) if math.isfinite(r) else float("nan") for n, r in zip(result.model.marker_names, result.rms_m)},
@@ -242,7 +244,7 @@ def check_output_path(path: str | os.PathLike) -> Path:
     return folder
 
 
-def write_calibrated_yaml(path: str | os.PathLike, result: "CalibrationResult", config: ModelConfig | None = None) -> None:
+def write_calibrated_yaml(path: str | os.PathLike, result: CalibrationResult, config: ModelConfig | None = None) -> None:
     """Write the calibrated model as a config YAML that `--config` loads back (DESIGN.md "Results out").
 
     The text is checked to load as a valid config before it is written, to a temporary file beside

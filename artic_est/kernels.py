@@ -13,7 +13,7 @@ _jit = numba.njit(cache=True, fastmath=False, nogil=True)
 def compiled() -> bool:
     """True when numba's on-disk cache of these kernels exists (False: the first use compiles, ~20 s)."""
     try:
-        return os.path.exists(gated_update._cache._cache_file._index_path)
+        return os.path.exists(gated_update._cache._cache_file._index_path)  # type: ignore[attr-defined]  # numba's private cache, not in its types
     except AttributeError:  # another numba's cache layout: say nothing
         return True
 
@@ -86,7 +86,7 @@ def jerk_transition(dt: float) -> tuple[np.ndarray, np.ndarray]:
 def predict_covariance(cov: np.ndarray, dt: float, psd: np.ndarray) -> None:
     """P <- F P F' + Q in place, for the block layout [q (nv) | qd (nv) | qdd (nv)].
 
-    F acts per tangent coordinate, so each (k, l) pair of coordinates is a 3x3 sub-block:
+    F acts per tangent coordinate, so each (k, j) pair of coordinates is a 3x3 sub-block:
     O(9 nv²) work instead of the (3 nv)³ of a dense product.
     """
     nv = psd.shape[0]
@@ -94,12 +94,12 @@ def predict_covariance(cov: np.ndarray, dt: float, psd: np.ndarray) -> None:
     _, qn = jerk_transition(dt)
     m = np.empty((3, 3))
     for k in range(nv):
-        for l in range(k, nv):
-            # m = F p (rows), where p[b, c] = P[b*nv + k, c*nv + l]
+        for j in range(k, nv):
+            # m = F p (rows), where p[b, c] = P[b*nv + k, c*nv + j]
             for c in range(3):
-                p0 = cov[k, c * nv + l]
-                p1 = cov[nv + k, c * nv + l]
-                p2 = cov[2 * nv + k, c * nv + l]
+                p0 = cov[k, c * nv + j]
+                p1 = cov[nv + k, c * nv + j]
+                p2 = cov[2 * nv + k, c * nv + j]
                 m[0, c] = p0 + dt * p1 + h * p2
                 m[1, c] = p1 + dt * p2
                 m[2, c] = p2
@@ -107,17 +107,17 @@ def predict_covariance(cov: np.ndarray, dt: float, psd: np.ndarray) -> None:
                 n0 = m[b, 0] + dt * m[b, 1] + h * m[b, 2]
                 n1 = m[b, 1] + dt * m[b, 2]
                 n2 = m[b, 2]
-                if k == l:
+                if k == j:
                     n0 += psd[k] * qn[b, 0]
                     n1 += psd[k] * qn[b, 1]
                     n2 += psd[k] * qn[b, 2]
-                cov[b * nv + k, l] = n0
-                cov[b * nv + k, nv + l] = n1
-                cov[b * nv + k, 2 * nv + l] = n2
-                # the (l, k) sub-block is the transpose
-                cov[l, b * nv + k] = n0
-                cov[nv + l, b * nv + k] = n1
-                cov[2 * nv + l, b * nv + k] = n2
+                cov[b * nv + k, j] = n0
+                cov[b * nv + k, nv + j] = n1
+                cov[b * nv + k, 2 * nv + j] = n2
+                # the (j, k) sub-block is the transpose
+                cov[j, b * nv + k] = n0
+                cov[nv + j, b * nv + k] = n1
+                cov[2 * nv + j, b * nv + k] = n2
 
 
 @_jit

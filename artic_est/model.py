@@ -160,40 +160,50 @@ class MarkerModel:
     # construction ---------------------------------------------------------------------------
 
     @classmethod
-    def from_yaml(cls, path: str | Path) -> "MarkerModel":
+    def from_yaml(cls, path: str | Path) -> MarkerModel:
         """Model from a config YAML (a calibrated YAML is one too)."""
         return cls(load_config(path))
 
     @classmethod
-    def from_urdf(cls, path: str | Path) -> "MarkerModel":
+    def from_urdf(cls, path: str | Path) -> MarkerModel:
         """Model from a bare URDF: its `marker_<name>` links are the markers."""
         return cls(config_from_urdf(path))
 
     @classmethod
-    def from_plugin(cls, name: str) -> "MarkerModel":
+    def from_plugin(cls, name: str) -> MarkerModel:
         """Model of a reference plugin (`plugins/<name>/model.yaml`)."""
         return cls.from_yaml(plugin_config_path(name))
 
     def _build_parameters(self) -> Parameters:
         cfg = self.config
-        names, values, lower, upper, std, units = [], [], [], [], [], []
+        names: list[str] = []
+        units: list[str] = []
+        values: list[float] = []
+        lower: list[float] = []
+        upper: list[float] = []
+        std: list[float] = []
+
+        def add(name: str, value: float, s: float, unit: str, lo: float = -np.inf, hi: float = np.inf) -> None:
+            names.append(name)
+            values.append(value)
+            std.append(s)
+            units.append(unit)
+            lower.append(lo)
+            upper.append(hi)
+
         if not self.floating:
             prior = cfg.base.prior
             for axis, x, s in zip("xyz", prior.xyz, prior.std_xyz):
-                names.append(f"base.{axis}"), values.append(x), std.append(s), units.append("m")
+                add(f"base.{axis}", x, s, "m")
             for axis, s in zip("xyz", prior.std_rot):
-                names.append(f"base.r{axis}"), values.append(0.0), std.append(s), units.append("rad")
-            lower += [-np.inf] * 6
-            upper += [np.inf] * 6
+                add(f"base.r{axis}", 0.0, s, "rad")
         n_base = len(names)
         for seg in cfg.segments:
-            names.append(f"{seg.joint}.length"), values.append(seg.init), std.append(seg.std), units.append("m")
-            lower.append(seg.min), upper.append(seg.max)
+            add(f"{seg.joint}.length", seg.init, seg.std, "m", seg.min, seg.max)
         n_seg = len(names)
         for marker in cfg.markers:
             for axis, x in zip("xyz", marker.offset):
-                names.append(f"{marker.name}.{axis}"), values.append(x), std.append(marker.std), units.append("m")
-                lower.append(-np.inf), upper.append(np.inf)
+                add(f"{marker.name}.{axis}", x, marker.std, "m")
         return Parameters(
             names=tuple(names),
             values=np.array(values, dtype=float),
@@ -422,7 +432,7 @@ class MarkerModel:
         """Index in the tangent space (nv,) of a tracked joint."""
         return self.pin_model.joints[self.pin_model.getJointId(name)].idx_v
 
-    def with_params(self, values: npt.ArrayLike, covariance: npt.ArrayLike | None = None, **config_changes) -> "MarkerModel":
+    def with_params(self, values: npt.ArrayLike, covariance: npt.ArrayLike | None = None, **config_changes) -> MarkerModel:
         """A new model whose initial parameters are `values` (same config otherwise).
 
         Args:

@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import csv
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
@@ -56,7 +58,7 @@ class AnglesTable:
     degrees: bool
 
     @classmethod
-    def from_columns(cls, columns: dict[str, npt.ArrayLike], degrees: bool, source: str = "angles") -> "AnglesTable":
+    def from_columns(cls, columns: Mapping[str, npt.ArrayLike], degrees: bool, source: str = "angles") -> AnglesTable:
         """From `io.angle_columns`-style columns: time, <joint>, <joint>_std, ..., nis, markers_used."""
         if "time" not in columns:
             raise ArticError(f"{source}: no 'time' column; an angles file starts with time")
@@ -105,15 +107,18 @@ def read_angles(path: str | os.PathLike) -> AnglesTable:
 
 def _scales(table: AnglesTable, model: MarkerModel | None) -> tuple[Array, list[str]]:
     """Per joint: factor from file units to plot units, and the unit's name (deg or mm)."""
-    factors, units = [], []
+    factors: list[float] = []
+    units: list[str] = []
     for name in table.joints:
         prismatic = model is not None and name in model.config.urdf_info.joints and model.config.urdf_info.joints[name].type == "prismatic"
         if prismatic:
-            factors.append(1000.0), units.append("mm")
+            factor, unit = 1000.0, "mm"
         elif table.degrees:
-            factors.append(1.0), units.append("deg")
+            factor, unit = 1.0, "deg"
         else:
-            factors.append(np.degrees(1.0)), units.append("deg" if model is not None else "deg (rad × 180/π)")
+            factor, unit = float(np.degrees(1.0)), "deg" if model is not None else "deg (rad × 180/π)"
+        factors.append(factor)
+        units.append(unit)
     return np.array(factors), units
 
 
@@ -172,7 +177,7 @@ def plot_angles(
     factor, units = _scales(table, model)
     values, std = table.values * factor, table.std * factor
     reference = None
-    if truth is not None:
+    if truth is not None and model is not None:  # a truth without a model is refused above
         if tuple(truth.joints) != tuple(model.joint_names) or tuple(model.joint_names) != table.joints:
             raise ArticError(
                 f"--truth: its joints {list(truth.joints)} are not the model's {list(model.joint_names)} "
@@ -224,7 +229,7 @@ def plot_calibration(path: str | os.PathLike, calibrated_yaml: str | os.PathLike
     lengths [mm], marker offsets x, y, z [mm] per marker, and the `calibration:` block's per-marker
     RMS residual [mm] when present. Returns (width, height) in pixels.
     """
-    model = MarkerModel.from_yaml(calibrated_yaml)
+    model = MarkerModel.from_yaml(Path(calibrated_yaml))
     config, prm = model.config, model.params
     panels: list[tuple[str, list[str], Array, Array]] = []
     if not model.floating:
@@ -233,7 +238,8 @@ def plot_calibration(path: str | os.PathLike, calibrated_yaml: str | os.PathLike
         panels.append(("base orientation [deg]", ["roll", "pitch", "yaw"], np.degrees(prior.rpy), np.degrees(prior.std_rot)))
     if config.segments:
         seg = prm.segments
-        panels.append(("segment lengths [mm]", [n.removesuffix(".length") for n in prm.names[seg]], 1000 * prm.values[seg], 1000 * prm.std[seg]))
+        lengths = [n.removesuffix(".length") for n in prm.names[seg]]
+        panels.append(("segment lengths [mm]", lengths, 1000 * prm.values[seg], 1000 * prm.std[seg]))
     rms = (config.calibration or {}).get("rms_m")
     rows = len(panels) // 2 + len(panels) % 2 + 1 + (rms is not None)
     figure = _figure(rows)

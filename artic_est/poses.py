@@ -144,7 +144,7 @@ def fit_poses(
         damped = hessian + damping[active, None, None] * (diagonal[:, :, None] * eye + 1e-9 * eye)
         step = -np.linalg.solve(damped, gradient[:, :, None])[:, :, 0]
         predicted = -np.sum(step * (gradient + 0.5 * (hessian @ step[:, :, None])[:, :, 0]), axis=1)  # the model's decrease
-        trial = integrate_poses(model, q[active], step)
+        trial = integrate_poses(model, q[active], step)  # type: ignore[arg-type]  # numpy types solve()'s result floating[Any]
         trial[:, limit_q] = np.clip(trial[:, limit_q], lo, hi)
         r_t, r_c_t, jac_new, cost_t = evaluate(active, trial)
         gain = cost[active] - cost_t
@@ -221,7 +221,8 @@ def select_frames(
     candidates = np.flatnonzero(n_visible >= threshold)
     if candidates.size == 0:
         raise CalibrationError(
-            f"markers: no frame sees {threshold} or more of the {model.n_markers} markers, which a frame needs to tell its pose; record with fewer occlusions"
+            f"markers: no frame sees {threshold} or more of the {model.n_markers} markers, which a frame needs to tell its pose; "
+            "record with fewer occlusions"
         )
     if candidates.size > MAX_CANDIDATES:
         candidates = candidates[np.unique(np.linspace(0, candidates.size - 1, MAX_CANDIDATES).round().astype(np.int64))]

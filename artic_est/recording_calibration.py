@@ -305,7 +305,7 @@ def calibrate_recording(
     progress=None,
     max_iterations: int = 300,
     min_range_rad: float | None = None,
-) -> "CalibrationResult":
+) -> CalibrationResult:
     """`calibrate(model, markers, frames="all", times=times)`: every frame of a recording, consistently.
 
     The joint solve on `RECORDING_START_FRAMES` spread-out frames starts it (its diagnostics, frames
@@ -317,7 +317,7 @@ def calibrate_recording(
     import time as wallclock
     from dataclasses import replace
 
-    from .calibration import DEFAULT_MIN_RANGE_RAD, _check_markers, calibrate, calibrated_model
+    from .calibration import DEFAULT_MIN_RANGE_RAD, _base_prior_from_data, _check_markers, calibrate, calibrated_model
     from .errors import CalibrationError
     from .identifiability import frame_information, identifiable_covariance, told_part
     from .sources.base import MarkerData
@@ -327,15 +327,18 @@ def calibrate_recording(
     markers = _check_markers(model, markers)
     times = np.asarray(times, dtype=float)
     n_start = min(RECORDING_START_FRAMES, len(markers))
+    model, base_warning = _base_prior_from_data(model, markers)  # its parametrisation is the joint solve's and the fit's
     first = calibrate(model, markers, frames=n_start, robust=robust, robust_scale_m=robust_scale_m, progress=progress,
                       max_iterations=max_iterations, min_range_rad=DEFAULT_MIN_RANGE_RAD if min_range_rad is None else min_range_rad)
     if times.shape != (len(markers),) or not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0) or times[-1] <= times[0]:
         raise CalibrationError(
-            f"times: give one non-decreasing time in s per frame ({len(markers)}), the recording's timestamps; or calibrate from N frames (--frames N)"
+            f"times: give one non-decreasing time in s per frame ({len(markers)}), the recording's timestamps; "
+            "or calibrate from N frames (--frames N)"
         )
     # the start: the joint solve's estimate in the directions the data tell; the others (conventions) stay at the input's
-    start = np.clip(model.p + told_part(model, first.params - model.p, information=first.information), model.params.lower, model.params.upper)
-    begin = model.with_params(start, marker_std=first.model.config.marker_std)  # the input's prior; the noise the residuals show
+    told = model.p + told_part(model, first.params - model.p, information=first.information)
+    told = np.clip(told, model.params.lower, model.params.upper)
+    begin = model.with_params(told, marker_std=first.model.config.marker_std)  # the input's prior; the noise the residuals show
     data = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0]))
     _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))
     psd = begin.jerk_psd * scale
@@ -362,4 +365,5 @@ def calibrate_recording(
         filter_covariance=filter_covariance,
         recording_frames=int(rows.sum()),
         solver_s=wallclock.perf_counter() - start,
+        warnings=([base_warning] if base_warning else []) + first.warnings,
     )

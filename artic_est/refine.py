@@ -61,7 +61,9 @@ class ParameterEKF(JerkEKF):
         cov = parameter_covariance(model) if covariance is None else np.asarray(covariance, dtype=float)
         n = len(model.p)
         if cov.shape != (n, n) or not np.all(np.isfinite(cov)):
-            raise TrackingError(f"covariance: shape {cov.shape} is not ({n}, {n}) finite values, one row per parameter {list(model.params.names)}")
+            raise TrackingError(
+                f"covariance: shape {cov.shape} is not ({n}, {n}) finite values, one row per parameter {list(model.params.names)}"
+            )
         self.refine = refine
         self.free = np.flatnonzero(np.diag(cov) > 0)
         self.p_cov = 0.5 * (cov + cov.T)[np.ix_(self.free, self.free)]  # Σ_pp (P_f, P_f)

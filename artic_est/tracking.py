@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import time as wallclock
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -52,7 +52,7 @@ class Track:
         return len(self.time)
 
     @classmethod
-    def from_estimates(cls, estimates: Sequence[Estimate], q_cov: Sequence[Array], us_per_frame: float = float("nan")) -> "Track":
+    def from_estimates(cls, estimates: Sequence[Estimate], q_cov: Sequence[Array], us_per_frame: float = float("nan")) -> Track:
         """Stack filter Estimates and the q covariance (nv, nv) at each."""
         if not estimates:
             raise TrackingError("no estimates: the recording has no frame")
@@ -75,7 +75,9 @@ class _Rows:
     """Estimates as they come, with the filter's q covariance at each (read off the hot path)."""
 
     def __init__(self, ekf: JerkEKF) -> None:
-        self.ekf, self.estimates, self.covariances = ekf, [], []
+        self.ekf = ekf
+        self.estimates: list[Estimate] = []
+        self.covariances: list[Array] = []
 
     def add(self, estimate: Estimate) -> Estimate:
         nv = self.ekf.nv
@@ -122,11 +124,12 @@ def filter_recording(
     consider: bool = False,
     **ekf_options,
 ) -> tuple[Track, JerkEKF]:
-    """Run the JerkEKF (`consider`: the ParameterEKF carrying the model's parameter covariance) over every frame of `data` (markers in model order).
+    """Run the JerkEKF (`consider`: the ParameterEKF carrying the model's parameter covariance) over every frame of `data`.
 
-    Rows are the frames, or with output_hz a regular grid (the filter predicts to each grid time
-    between frames, as a controller reading it at that rate would see it). `on_estimate(estimate,
-    frame)` is called after each frame's update (e.g. a live display); it must return quickly.
+    The markers of `data` are in model order. Rows are the frames, or with output_hz a regular grid
+    (the filter predicts to each grid time between frames, as a controller reading it at that rate
+    would see it). `on_estimate(estimate, frame)` is called after each frame's update (e.g. a live
+    display); it must return quickly.
     """
     if data.markers.shape[1] != model.n_markers:
         raise TrackingError(f"markers have {data.markers.shape[1]} columns, the model {model.n_markers}; match them by label first")
@@ -246,6 +249,7 @@ def track_recording(
     )
     if not smooth:
         return filtered, None
+    assert ekf.history is not None  # record=smooth
     return filtered, smoothed_track(model, rts_smooth(model, ekf.history), filtered, output_hz)
 
 

@@ -59,7 +59,7 @@ def _vector(text: str | None, path: Path, what: str, default: tuple[float, float
         raise ConfigError(f"{path}: {what}: '{text}' is not three numbers; write e.g. '0 0 0'") from None
     if len(values) != 3:
         raise ConfigError(f"{path}: {what}: '{text}' has {len(values)} numbers; write three")
-    return values  # type: ignore[return-value]
+    return values  # the length check narrows it to three
 
 
 def read_urdf(path: str | Path) -> UrdfInfo:

@@ -37,7 +37,8 @@ import sys
 import threading
 import time as wallclock
 import warnings
-from typing import Any, Iterator, Sequence
+from collections.abc import Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -156,7 +157,7 @@ def probe_server(zmq_url: str, timeout_s: float = JOIN_TIMEOUT_S) -> str:
     """The web URL of the MeshCat server at zmq_url, or ArticError if none answers within timeout_s."""
     import zmq
 
-    context = zmq.Context.instance()
+    context: zmq.Context[zmq.Socket[bytes]] = zmq.Context.instance()
     socket = context.socket(zmq.REQ)
     socket.setsockopt(zmq.LINGER, 0)
     try:
@@ -229,7 +230,7 @@ class MeshcatServer:
             self.visualizer.window.zmq_socket.close(linger=0)
         atexit.unregister(self.close)
 
-    def __enter__(self) -> "MeshcatServer":
+    def __enter__(self) -> MeshcatServer:
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -351,7 +352,9 @@ class Scene:
         """The URDF's visual geometry on the model's Pinocchio model, or None when it has none."""
         urdf = str(self.model.config.urdf)
         try:
-            visual = pin.buildGeomFromUrdf(self.model.pin_model, urdf, pin.GeometryType.VISUAL, package_dirs=[str(self.model.config.urdf.parent)])
+            visual = pin.buildGeomFromUrdf(
+                self.model.pin_model, urdf, pin.GeometryType.VISUAL, package_dirs=[str(self.model.config.urdf.parent)]
+            )
         except (RuntimeError, ValueError) as error:
             print(f"warning: {urdf}: cannot load its visual meshes ({str(error).splitlines()[0]}); drawing capsules", file=sys.stderr)
             return None
@@ -519,8 +522,7 @@ class Scene:
                 self._send(node["measured/gated"], "set_transform", _SHOWN if state[1] else _HIDDEN)
                 self._state[i] = state
             self._send(node["estimated"], "set_transform", _translation(positions[i]))
-            shown = frame is not None and not missing
-            self._send(node["measured"], "set_transform", _translation(frame[i]) if shown else _HIDDEN)
+            self._send(node["measured"], "set_transform", _HIDDEN if frame is None or missing else _translation(frame[i]))
         if cov_qq is None:
             self._send(self._uncertainty, "set_transform", _HIDDEN)
         else:
@@ -539,7 +541,7 @@ class Scene:
         if self._own_server:
             self.server.close()
 
-    def __enter__(self) -> "Scene":
+    def __enter__(self) -> Scene:
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -572,7 +574,10 @@ def sweep_configurations(model: MarkerModel, seconds_per_joint: float = 2.0, rat
         unit = "m" if model.config.urdf_info.joints[name].type == "prismatic" else "rad"
         lo, hi = (-UNBOUNDED_SWEEP[unit], UNBOUNDED_SWEEP[unit])
         if joint.nq == 1:
-            lo = model.lower[i] if np.isfinite(model.lower[i]) else (model.upper[i] - 2 * UNBOUNDED_SWEEP[unit] if np.isfinite(model.upper[i]) else lo)
+            if np.isfinite(model.lower[i]):
+                lo = model.lower[i]
+            elif np.isfinite(model.upper[i]):
+                lo = model.upper[i] - 2 * UNBOUNDED_SWEEP[unit]
             hi = model.upper[i] if np.isfinite(model.upper[i]) else lo + 2 * UNBOUNDED_SWEEP[unit]
         start = float(np.clip(0.0, lo, hi))
         waypoints = np.array([start, hi, lo, start])
@@ -751,7 +756,7 @@ class LiveView:
         self._cov_matrix = self._cov.reshape(model.nv, model.nv)
         self._min_interval = 0.5 / rate_hz  # twice the display rate: a shown frame is <= 1/(2 rate) old
         self._last_write = -np.inf
-        self._pending: tuple | None = None
+        self._pending: tuple[Any, npt.ArrayLike | None, Array | None] | None = None  # (estimate, frame, cov_qq)
         self._nv = model.nv
         receive, send = context.Pipe(duplex=False)
         self._process = context.Process(
@@ -839,7 +844,7 @@ class LiveView:
             self.server.close()
         atexit.unregister(self.close)
 
-    def __enter__(self) -> "LiveView":
+    def __enter__(self) -> LiveView:
         return self
 
     def __exit__(self, *exc: Any) -> None:

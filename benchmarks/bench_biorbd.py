@@ -32,13 +32,14 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
-import scenes
 from scipy.spatial.transform import Rotation
-from timing import Stats, command_line, compare, save, table
 
 from artic_est.ekf import JerkEKF
 from artic_est.sources.sim import simulate
 from artic_est.tracking import tune_jerk_psd
+
+import scenes
+from timing import Stats, command_line, compare, save, table
 
 WINDOW_START_S = 0.5
 NOISE_FACTORS = np.logspace(-10, -6, 17)
@@ -91,7 +92,9 @@ def biomod_text(model) -> str:
         frames[j], names[j] = c, pm.names[j]
         rotation = c_parent.T @ placement.rotation @ c
         translation = c_parent.T @ placement.translation
-        out.append(f"segment {pm.names[j]}\n    parent {names[parent]}\n" + _rt(rotation, translation) + f"    rotations {letter}\nendsegment\n")
+        out.append(
+            f"segment {pm.names[j]}\n    parent {names[parent]}\n" + _rt(rotation, translation) + f"    rotations {letter}\nendsegment\n"
+        )
     for marker, offset in zip(model.config.markers, model.p[model.params.offsets].reshape(-1, 3)):
         frame = pm.frames[pm.getFrameId(marker.link, pin.BODY)]
         local = frames[frame.parentJoint].T @ frame.placement.act(offset)
@@ -283,7 +286,10 @@ def speed_row(name: str, model, case: dict) -> list:
     ours = Stats.of(case["ours"]["us"] * 1e-6, 5)
     call = Stats.of(case["biorbd"]["call_us"][1:] * 1e-6, 5)
     total = Stats.of(case["biorbd"]["total_us"][1:] * 1e-6, 5)
-    return [name, f"{model.nv}/{model.n_markers}", ours.median_us, ours.p99_us, call.median_us, call.p99_us, total.median_us, call.median_us / ours.median_us]
+    return [
+        name, f"{model.nv}/{model.n_markers}", ours.median_us, ours.p99_us, call.median_us, call.p99_us, total.median_us,
+        call.median_us / ours.median_us,
+    ]
 
 
 def fixture(model, cases: list[dict], version: str, train_seeds: list[int]) -> dict:
@@ -339,7 +345,9 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="recording length [s]")
     parser.add_argument("--occlusion", type=float, nargs="+", default=[0.1, 0.5], help="occlusion ratios")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1], help="simulation seeds")
-    parser.add_argument("--train-seeds", type=int, nargs="*", default=[10, 11, 12], help="seeds to tune biorbd on held-out recordings (none: skip)")
+    parser.add_argument(
+        "--train-seeds", type=int, nargs="*", default=[10, 11, 12], help="seeds to tune biorbd on held-out recordings (none: skip)"
+    )
     parser.add_argument("--tune-seconds", type=float, default=3.0, help="also ours with tune_jerk_psd on the first S s (0: skip)")
     parser.add_argument("--jerk-psd", help="override our jerk_psd: a number, or 'joint=value,...' (default: the plugin's)")
     parser.add_argument("--hands", action="store_true", help="also the 26-DOF hands (speed; one 3 s recording each, coarse grid)")
@@ -391,7 +399,11 @@ def main() -> None:
             results[f"{row[0]}/ours"] = Stats.of(c["ours"]["us"] * 1e-6, 5)
             results[f"{row[0]}/biorbd"] = Stats.of(c["biorbd"]["call_us"][1:] * 1e-6, 5)
         accuracy = [
-            {"settings": c["settings"], "ours_rmse_rad": c["ours"]["rmse_rad"].tolist(), "biorbd_rmse_rad": c["biorbd"]["rmse_rad"].tolist()}
+            {
+                "settings": c["settings"],
+                "ours_rmse_rad": c["ours"]["rmse_rad"].tolist(),
+                "biorbd_rmse_rad": c["biorbd"]["rmse_rad"].tolist(),
+            }
             for c in cases
         ]
         save(args.save, results, {"accuracy": accuracy})

@@ -58,7 +58,6 @@ from artic_est.identifiability import told_part  # noqa: E402
 from artic_est.model import MarkerModel  # noqa: E402
 from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd  # noqa: E402
 
-
 # the two library calls: one place each -----------------------------------------------------------
 
 
@@ -221,7 +220,9 @@ def summary_table(model: MarkerModel, case: dict) -> list[str]:
             base = ""
             if model.floating:
                 base = " – | – |" if label == "true" else " {:.2f} | {:.2f} |".format(*r["base_ratio"])
-            lines.append(f"| {condition} | {who} | {rmse:.2f} | {ratio_cells} | {np.median(cov):.2f} | {cov[low]:.2f} ({joints[low]}) |{base}")
+            lines.append(
+                f"| {condition} | {who} | {rmse:.2f} | {ratio_cells} | {np.median(cov):.2f} | {cov[low]:.2f} ({joints[low]}) |{base}"
+            )
     return lines
 
 
@@ -276,13 +277,19 @@ def parse_frames(values: list[str]) -> list[str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--bodies", nargs="+", choices=("finger", "hand", "thirdparty"), help="bodies (default: all three; --quick: finger)")
+    parser.add_argument(
+        "--bodies", nargs="+", choices=("finger", "hand", "thirdparty"), help="bodies (default: all three; --quick: finger)"
+    )
     parser.add_argument("--frames", nargs="+", metavar="N|all", help="calibration frame counts (default 20 200 all; --quick: 20 200)")
-    parser.add_argument("--conditions", nargs="+", choices=tuple(CONDITIONS), help="tracking conditions (default: all four; --quick: nominal outliers)")
+    parser.add_argument(
+        "--conditions", nargs="+", choices=tuple(CONDITIONS), help="tracking conditions (default: all four; --quick: nominal outliers)"
+    )
     parser.add_argument("--seconds", type=float, default=20.0, help="tracking recording length in s (default 20)")
     parser.add_argument("--rom-seconds", type=float, default=20.0, help="calibration (range-of-motion) recording length in s (default 20)")
     parser.add_argument("--seeds", type=int, default=1, help="subjects (seeds) per body, scores pooled (default 1)")
-    parser.add_argument("--refine", action="store_true", help="track the calibrated models with track_recording(refine=True) (track --refine)")
+    parser.add_argument(
+        "--refine", action="store_true", help="track the calibrated models with track_recording(refine=True) (track --refine)"
+    )
     parser.add_argument("--consider", action="store_true", help="the filter carries the calibration's covariance (track --consider)")
     parser.add_argument("--no-quickstart", action="store_true", help="skip the quick-start case (config = truth)")
     parser.add_argument("--quick", action="store_true", help="a short run: finger, 20 and 200 frames, nominal and outliers (~1-2 min)")
@@ -313,11 +320,12 @@ def main() -> None:
         cases = {}
         rng_seed = {"finger": 0, "hand": 1, "thirdparty": 2}[body]
         cases["perturbed"] = run_case(
-            model, noise, lambda s: perturbed_truth(model, np.random.default_rng([rng_seed, s])), frames, conditions, args, False, log
+            model, noise, lambda s, model=model, rng_seed=rng_seed: perturbed_truth(model, np.random.default_rng([rng_seed, s])),
+            frames, conditions, args, False, log,
         )
         if not args.no_quickstart:
             qs_frames = list(dict.fromkeys(["20", frames[-1]]))  # 20 and the largest count asked for
-            cases["quickstart"] = run_case(model, noise, lambda s: model.p.copy(), qs_frames, conditions, args, True, log)
+            cases["quickstart"] = run_case(model, noise, lambda s, model=model: model.p.copy(), qs_frames, conditions, args, True, log)
         results[body] = {"description": description, "noise_m": noise, "tangent_names": list(model.tangent_names), **cases}
 
         print(f"## {body}: {description} (nv {model.nv}, {model.n_markers} markers, {1000 * noise:g} mm noise)\n")
@@ -325,7 +333,8 @@ def main() -> None:
             times = ", ".join(f"{label} frames {np.median(t):.1f} s" for label, t in case["calibration_s"].items())
             if case_name == "perturbed":
                 print("Subject off the config (lengths 10-20 %, offsets ~3.5 mm" + ("" if model.floating else ", base ~5 mm / 3°")
-                      + f"). Ratio = RMSE calibrated / RMSE true model (1 is ideal); coverage of the calibrated filter's 2σ (0.95 is ideal). "
+                      + "). Ratio = RMSE calibrated / RMSE true model (1 is ideal); "
+                      "coverage of the calibrated filter's 2σ (0.95 is ideal). "
                       f"Calibration time: {times}.\n")
             else:
                 print(f"Quick start: the config is the subject; ratio = RMSE calibrated / RMSE config. Calibration time: {times}.\n")

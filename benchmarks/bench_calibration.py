@@ -131,7 +131,9 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=100, help="repetitions of the accuracy experiment (default 100)")
     parser.add_argument("--frames", type=int, default=20, help="frames per calibration (default 20)")
     parser.add_argument("--noise", type=float, default=0.003, metavar="M", help="marker noise std in m (default 0.003)")
-    parser.add_argument("--large", type=int, nargs="*", default=[200, 2000], metavar="N", help="frame counts of the scaling runs (default 200 2000)")
+    parser.add_argument(
+        "--large", type=int, nargs="*", default=[200, 2000], metavar="N", help="frame counts of the scaling runs (default 200 2000)"
+    )
     parser.add_argument("--large-reps", type=int, default=3, help="repetitions of each scaling run (default 3)")
     parser.add_argument("--recordings", type=int, nargs="*", default=[2000, 10000], metavar="N",
                         help="frame counts of the whole-recording runs (default 2000 10000; none to skip)")
@@ -142,7 +144,8 @@ def main() -> None:
 
     model = MarkerModel.from_plugin("index_finger")
     truth = perturbed_truth(model, np.random.default_rng(args.seed))
-    calibrate(model, np.array([model.positions(model.random_configuration(np.random.default_rng(1))) for _ in range(20)]))  # warm-up (numba)
+    warm_up = np.array([model.positions(model.random_configuration(np.random.default_rng(1))) for _ in range(20)])
+    calibrate(model, warm_up)  # warm-up (numba)
 
     print(f"`python benchmarks/{os.path.basename(__file__)} {shlex.join(sys.argv[1:])}`\n")
     run = experiment(model, truth, args.frames, args.reps, args.noise, args.seed)
@@ -154,7 +157,9 @@ def main() -> None:
     for row in rows:
         factor, unit = scale(row["unit"])
         note = "" if row["identifiable"] else "prior-decided (excluded)"
-        print(f"| {row['parameter']} | {factor * row['rms']:.2f} {unit} | {factor * row['floor']:.2f} {unit} | {row['ratio']:.2f} | {note} |")
+        print(
+            f"| {row['parameter']} | {factor * row['rms']:.2f} {unit} | {factor * row['floor']:.2f} {unit} | {row['ratio']:.2f} | {note} |"
+        )
     identifiable = [r for r in rows if r["identifiable"]]
     worst = max(identifiable, key=lambda r: r["ratio"])
     met = sum(r["ratio"] <= 1.2 for r in identifiable)
@@ -180,13 +185,17 @@ def main() -> None:
     for n in args.recordings:
         recordings[n] = recording_experiment(model, truth, n, args.recording_reps, args.noise, args.seed + 20_000 * n)
     if recordings:
-        print("\nWhole recordings (`frames=\"all\"`, 480 Hz, 10 % occlusion): per identifiable length and offset, RMS error / floor and mean error (bias) / floor\n")
-        print("| frames | runs | median s | worst RMS / floor | worst |bias| / floor | pip_flex.length RMS / floor | dip_flex.length RMS / floor |")
+        print("\nWhole recordings (`frames=\"all\"`, 480 Hz, 10 % occlusion): per identifiable length and offset, "
+              "RMS error / floor and mean error (bias) / floor\n")
+        print("| frames | runs | median s | worst RMS / floor | worst |bias| / floor "
+              "| pip_flex.length RMS / floor | dip_flex.length RMS / floor |")
         print("|---:|---:|---:|---:|---:|---:|---:|")
         for n, run_n in recordings.items():
             table_rows = [r for r in summarise(model, truth, run_n) if r["identifiable"]]
             lengths = {r["parameter"]: r for r in table_rows}
-            cells = [f"{1000 * lengths[k]['rms']:.2f} / {1000 * lengths[k]['floor']:.2f} mm" for k in ("pip_flex.length", "dip_flex.length")]
+            cells = [
+                f"{1000 * lengths[k]['rms']:.2f} / {1000 * lengths[k]['floor']:.2f} mm" for k in ("pip_flex.length", "dip_flex.length")
+            ]
             worst = max(table_rows, key=lambda r: r["ratio"])
             worst_bias = max(table_rows, key=lambda r: abs(r["bias_ratio"]))
             print(f"| {n} | {len(run_n['times'])} | {np.median(run_n['times']):.1f} | {worst['ratio']:.2f} ({worst['parameter']}) | "

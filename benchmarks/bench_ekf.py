@@ -21,8 +21,6 @@ import time
 
 import numba
 import numpy as np
-import scenes
-from timing import Replay, Stats, command_line, compare, measure, save, table
 
 import artic_est.ekf as ekf_module
 from artic_est.ekf import JerkEKF
@@ -31,6 +29,8 @@ from artic_est.smoother import rts_smooth
 from artic_est.sources.sim import simulate
 from artic_est.tracking import filter_recording, smoothed_track, track_recording, tracking_errors
 
+import scenes
+from timing import Replay, Stats, command_line, compare, measure, save, table
 
 
 class NumpyEKF:

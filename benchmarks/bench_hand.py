@@ -37,7 +37,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from timing import Replay, Stats, command_line, environment, measure, table
 
 from artic_est.calibration import calibrate
 from artic_est.config import MarkerConfig
@@ -48,6 +47,8 @@ from artic_est.sources import read_markers
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
 from artic_est.tracking import track_recording, tune_jerk_psd
+
+from timing import Replay, Stats, command_line, environment, measure, table
 
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "plugins" / "hand"
@@ -227,7 +228,10 @@ def print_real(r: dict) -> None:
         elif r["loo_smooth"]:
             row += ["failed", "failed"]
         rows.append(row)
-    headers = ["marker", "calib RMS mm", "filter RMS mm", "smoother RMS mm", "gated", "LOO IK median mm", "LOO filter median mm", "LOO filter p95 mm"]
+    headers = [
+        "marker", "calib RMS mm", "filter RMS mm", "smoother RMS mm", "gated",
+        "LOO IK median mm", "LOO filter median mm", "LOO filter p95 mm",
+    ]
     if r["loo_smooth"]:
         headers += ["LOO smoother median mm", "LOO smoother p95 mm"]
     print(table(headers, rows))

@@ -99,7 +99,7 @@ def step_time(model: MarkerModel, seconds: float, rate: float, repeats: int, vie
     ekf = JerkEKF(model)
     timings: dict[bool, list[float]] = {False: [], True: []}
     start = clock()
-    for k, (t, frame) in enumerate(data):
+    for t, frame in data:
         delay = start + t - clock()
         if delay > 0:
             time.sleep(delay)

@@ -16,10 +16,11 @@ import argparse
 
 import numpy as np
 import pinocchio as pin
-import scenes
-from timing import Stats, command_line, compare, measure, save, table
 
 from artic_est.kernels import marker_kinematics
+
+import scenes
+from timing import Stats, command_line, compare, measure, save, table
 
 LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -66,7 +67,11 @@ class PinBaseline:
             pos, jac = self.model.kinematics(q)
             for fn in (self.get, self.compute):
                 bp, bj = fn(q)
-                worst = max(worst, np.abs(bp @ base.rotation.T + base.translation - pos).max(), np.abs(np.einsum("ij,mjk->mik", base.rotation, bj) - jac).max())
+                worst = max(
+                    worst,
+                    np.abs(bp @ base.rotation.T + base.translation - pos).max(),
+                    np.abs(np.einsum("ij,mjk->mik", base.rotation, bj) - jac).max(),
+                )
         return float(worst)
 
 
@@ -83,7 +88,9 @@ def bench_scene(name: str, model, args) -> dict[str, Stats]:
         return lambda: fn(qs[next(it) % 64])
 
     m = model
-    kernel_args = (m._placements, m._jacobian, m._marker_joint, m._marker_local, m._support, m._rot_base, m._trans_base, m._positions, m._jac)
+    kernel_args = (
+        m._placements, m._jacobian, m._marker_joint, m._marker_local, m._support, m._rot_base, m._trans_base, m._positions, m._jac
+    )
     kw = dict(calls=args.calls, runs=args.runs, warmup=args.warmup)
     out = {
         f"{name}/ours": measure(cycle(model.kinematics), **kw),
@@ -119,7 +126,9 @@ def main() -> None:
         ours = r[f"{name}/ours"]
         for case in ("ours", "ours:computeJointJacobians", "ours:kernel", "pin_get", "pin_compute"):
             s = r[f"{name}/{case}"]
-            rows.append([name, f"{model.nv}/{model.n_markers}", case, s.median_us, s.best_us, s.p95_us, s.p99_us, s.median_us / ours.median_us])
+            rows.append(
+                [name, f"{model.nv}/{model.n_markers}", case, s.median_us, s.best_us, s.p95_us, s.p99_us, s.median_us / ours.median_us]
+            )
     print(f"`{command_line()}`\n")
     print(table(["scene", "nv/M", "case", "median µs", "best run µs", "p95 µs", "p99 µs", "× ours"], rows))
     if args.save:

@@ -65,7 +65,9 @@ def main() -> None:
         }
     names = model.tangent_names
     tuning = "jerk_psd as configured" if args.no_tune else "jerk_psd tuned per recording (maximum likelihood)"
-    print(f"{args.plugin}: {args.seeds} seeds x {args.seconds:g} s, 480 Hz markers, 3 mm noise, rows at {model.predict_hz:g} Hz, {tuning}\n")
+    print(
+        f"{args.plugin}: {args.seeds} seeds x {args.seconds:g} s, 480 Hz markers, 3 mm noise, rows at {model.predict_hz:g} Hz, {tuning}\n"
+    )
     print("| occlusion | estimator | " + " | ".join(f"{n} RMSE deg (2σ cov.)" for n in names) + " |")
     print("|---|---|" + "---|" * len(names))
     for occlusion, by_name in results.items():

@@ -13,8 +13,8 @@ import platform
 import shlex
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -32,7 +32,7 @@ class Stats:
     n: int
 
     @classmethod
-    def of(cls, samples_s: np.ndarray, runs: int) -> "Stats":
+    def of(cls, samples_s: np.ndarray, runs: int) -> Stats:
         us = 1e6 * np.asarray(samples_s, float)
         medians = [np.median(r) for r in np.array_split(us, runs)]
         return cls(

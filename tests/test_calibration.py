@@ -297,7 +297,9 @@ def test_calibration_leaves_the_input_model_unchanged(finger):
 # the solver's Jacobian --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("path", [INDEX_FINGER, CHAIN, CHAIN_FLOATING, "coupled"], ids=["index_finger", "chain", "chain_floating", "coupled"])
+@pytest.mark.parametrize(
+    "path", [INDEX_FINGER, CHAIN, CHAIN_FLOATING, "coupled"], ids=["index_finger", "chain", "chain_floating", "coupled"]
+)
 def test_sparse_jacobian_matches_finite_differences(path):
     """The analytic sparse Jacobian of the whitened variables (z), coupling rows included, against central differences."""
     model = coupled_finger() if path == "coupled" else MarkerModel.from_yaml(path)
@@ -373,7 +375,8 @@ def test_solver_iterations_cost_linear_time_in_frames(finger):
         qs, clean = recording(finger, finger.p, n, rng)
         work = finger.with_params(finger.p)
         problem = _Problem(work, clean, qs, np.flatnonzero(finger.params.std > 0))
-        sizes.append(_Preconditioned(problem, problem.x0()).jacobian(np.zeros(problem.n_x) + _Preconditioned(problem, problem.x0()).z0()).nnz)
+        pre = _Preconditioned(problem, problem.x0())
+        sizes.append(pre.jacobian(np.zeros(problem.n_x) + pre.z0()).nnz)
     per_frame = (sizes[1] - sizes[0]) / 30
     assert per_frame == 3 * finger.n_markers * (finger.nv + int(np.sum(finger.params.std > 0)))
 
@@ -515,3 +518,21 @@ def test_a_recording_in_the_capture_frame_recentres_the_base_prior():
     assert np.all(result.rms_m < 0.008)
     plain = calibrate(finger, data.markers)
     assert not any(w.startswith("base.prior") for w in plain.warnings)
+    whole = calibrate(finger, data.markers @ lab_rot.T + lab_pos, frames="all", times=data.times)  # the fit in the re-centred prior
+    assert any(w.startswith("base.prior: the markers put the base") for w in whole.warnings)
+    assert np.linalg.norm(whole.model.base_pose().translation - lab_pos) < 0.01
+    assert np.degrees(np.linalg.norm(pin.log3(lab_rot.T @ whole.model.base_pose().rotation))) < 30.0
+    assert isinstance(whole.solver_s, float) and whole.solver_s > 0
+
+
+def test_calibrating_a_calibrated_model_keeps_its_tight_base_prior():
+    """A calibrated model's base prior is tight (sub-mm): a floating alignment many of its stds away does not re-centre it.
+
+    The aligned root is weakly told about the finger's axis; the markers fit with the base at the prior, so it is meant."""
+    finger = MarkerModel.from_plugin("index_finger")
+    first, _ = simulate(finger, seconds=6.0, rate=120.0, occlusion=0.1, seed=1)
+    calibrated = calibrate(finger, first.markers, frames=200).model
+    second, _ = simulate(finger, seconds=6.0, rate=120.0, occlusion=0.1, seed=11)
+    again = calibrate(calibrated, second.markers, frames=200)
+    assert not any(w.startswith("base.prior") for w in again.warnings)
+    assert np.linalg.norm(again.model.base_pose().translation - calibrated.base_pose().translation) < 0.005

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 from artic_est.cli import main
+
 from conftest import CHAIN_FLOATING, INDEX_FINGER_URDF
 
 

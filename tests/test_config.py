@@ -10,6 +10,7 @@ import yaml
 from artic_est.cli import main
 from artic_est.config import load_config
 from artic_est.errors import ConfigError
+
 from conftest import INDEX_FINGER, INDEX_FINGER_URDF
 
 

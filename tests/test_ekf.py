@@ -15,6 +15,7 @@ from artic_est.model import MarkerModel
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
 from artic_est.tracking import filter_recording, track_recording, tracking_errors
+
 from conftest import CHAIN_FLOATING, INDEX_FINGER, assert_close
 
 SETTLE_S = 0.5  # convergence time skipped before scoring

@@ -14,6 +14,7 @@ from artic_est.model import MarkerModel
 from artic_est.sources import read_markers
 from artic_est.sources.sim import simulate
 from artic_est.tracking import track_recording, tracking_errors
+
 from conftest import ROOT, assert_close
 
 HAND = ROOT / "plugins" / "hand" / "model.yaml"
@@ -83,7 +84,10 @@ def test_dh_dq_matches_finite_differences_on_the_manifold(path, seed):
     q, p = _random_state(model, seed)
     analytic = model.dh_dq(p, q)
     numeric = np.stack(
-        [(model.h(p, model.integrate(q, FD_STEP * e)) - model.h(p, model.integrate(q, -FD_STEP * e))) / (2 * FD_STEP) for e in np.eye(model.nv)],
+        [
+            (model.h(p, model.integrate(q, FD_STEP * e)) - model.h(p, model.integrate(q, -FD_STEP * e))) / (2 * FD_STEP)
+            for e in np.eye(model.nv)
+        ],
         axis=-1,
     )
     assert analytic.shape == (model.n_markers, 3, 26)
@@ -127,8 +131,11 @@ def test_glove_configs_map_the_13_real_markers(path):
 def _rmse_by_class(model: MarkerModel, errors: np.ndarray) -> dict[str, float]:
     names = model.tangent_names
     rmse = np.sqrt(np.mean(errors**2, axis=0))
+    def of_class(key: str, joint: str) -> bool:
+        return key in joint and (key.startswith("thumb") or not joint.startswith("thumb"))
+
     return {
-        key: float(np.degrees(max(rmse[names.index(j)] for j in model.joint_names if key in j and (key.startswith("thumb") or not j.startswith("thumb")))))
+        key: float(np.degrees(max(rmse[names.index(j)] for j in model.joint_names if of_class(key, j))))
         for key in TRACKING_RMSE_DEG
     }
 

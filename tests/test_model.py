@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from artic_est.model import MarkerModel, plugin_names
+
 from conftest import INDEX_FINGER, INDEX_FINGER_URDF, MODELS, assert_close
 
 FD_STEP = 1e-6

@@ -19,6 +19,7 @@ from artic_est.model import MarkerModel
 from artic_est.opensim_files import base_euler_xyz, euler_xyz_from_body_rate, write_mot, write_sto
 from artic_est.sources import simulate, write_markers
 from artic_est.tracking import Track, track_recording
+
 from conftest import CHAIN_FLOATING, IN_CI, assert_close
 
 HEADER_KEYS = ("version", "nRows", "nColumns", "inDegrees")
@@ -158,7 +159,7 @@ def test_sto_base_stds_are_the_tangent_covariance_propagated_to_the_written_coor
     assert labels[13:] == ["j_rev", "j_rev_std", "j_pri", "j_pri_std", "j_cont", "j_cont_std", "nis", "markers_used"]
     h = 1e-6
     for k, q in enumerate(track.q):  # Jacobian of (world position [m], Euler angles [deg]) w.r.t. the tangent, numerically
-        def written(dv):
+        def written(dv, q=q):
             moved = pin.integrate(model.pin_model, q, dv)
             return np.r_[moved[:3], np.degrees(Rotation.from_quat(moved[3:7]).as_euler("XYZ"))]
 

@@ -12,6 +12,7 @@ from artic_est.ekf import JerkEKF
 from artic_est.kernels import gated_update
 from artic_est.model import MarkerModel
 from artic_est.sources.sim import simulate
+
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, ROOT, assert_close
 
 MODELS = {path.stem if path.stem != "model" else path.parent.name: MarkerModel.from_yaml(path)

@@ -9,8 +9,8 @@ import pytest
 import yaml
 
 from artic_est.calibration import calibrate
-from artic_est.errors import CalibrationError, ConfigError
 from artic_est.ekf import JerkEKF
+from artic_est.errors import CalibrationError, ConfigError
 from artic_est.identifiability import DEFAULT_THRESHOLD, frame_information, told_part
 from artic_est.io import write_calibrated_yaml
 from artic_est.model import MarkerModel
@@ -157,7 +157,8 @@ def test_a_bad_covariance_is_refused_in_one_line(scenario, finger, tmp_path, edi
 def test_whole_recording_calibration_is_near_its_floor(finger):
     """frames="all" with times: the filter-likelihood fit of every frame, started from the joint solve on 200.
 
-    Every identifiable length and offset within 2.5x (measured 2.3x, the proximal markers along the finger; the rest <= 1.1x) the per-frame Cramér-Rao floor of all the frames."""
+    Every identifiable length and offset within 2.5x (measured 2.3x, the proximal markers along the
+    finger; the rest <= 1.1x) the per-frame Cramér-Rao floor of all the frames."""
     truth = subject(finger)
     data, truth_run = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=1, params=truth)
     whole = calibrate(finger, data.markers, frames="all", times=data.times)

@@ -13,6 +13,7 @@ from artic_est.errors import MarkerDataError
 from artic_est.model import MarkerModel
 from artic_est.sources import SimulatedSource, Truth, read_markers, read_truth, simulate, write_truth
 from artic_est.sources.sim import OUTLIER_M, SWAP_S, TRUTH_KEYS, truth_path
+
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
 
 NOISE_RTOL = 0.05  # measured noise std against the asked one

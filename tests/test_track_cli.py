@@ -12,6 +12,7 @@ from artic_est.model import MarkerModel
 from artic_est.sources import simulate, write_markers
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import truth_path, write_truth
+
 from conftest import CHAIN_FLOATING, INDEX_FINGER, INDEX_FINGER_URDF
 
 

@@ -58,7 +58,7 @@ def scene_messages(web_url: str, idle_s: float = 1.0) -> list[dict]:
                 if message is None:
                     break
                 messages.append(umsgpack.unpackb(message))
-        except asyncio.TimeoutError:
+        except asyncio.TimeoutError:  # noqa: UP041 - not yet the builtin TimeoutError on Python 3.10 (requires-python >= 3.10)
             pass
         finally:
             connection.close()
@@ -199,7 +199,9 @@ def test_track_viz_and_replay_from_the_command_line(tmp_path: Path, capsys) -> N
                  "--viz", "--replay"])  # fmt: skip
     assert code == 0
     out = capsys.readouterr().out
-    live, replay = ([line.split()[-1] for line in out.splitlines() if line.startswith(f"MeshCat ({kind}): ")] for kind in ("live", "replay"))
+    live, replay = (
+        [line.split()[-1] for line in out.splitlines() if line.startswith(f"MeshCat ({kind}): ")] for kind in ("live", "replay")
+    )
     assert len(live) == 1 and live == replay  # one server for both
     assert "replayed 0.50 s in" in out
     assert port_closed(live[0])
@@ -211,7 +213,8 @@ def test_urdf_visuals_are_drawn_instead_of_capsules(tmp_path: Path) -> None:
     urdf = tmp_path / "boxes.urdf"
     urdf.write_text("""<robot name="boxes">
   <link name="base"><visual><origin xyz="0.05 0 0"/><geometry><box size="0.1 0.02 0.02"/></geometry></visual></link>
-  <link name="arm"><visual><origin xyz="0.04 0 0" rpy="0 1.5708 0"/><geometry><cylinder radius="0.01" length="0.08"/></geometry></visual></link>
+  <link name="arm"><visual><origin xyz="0.04 0 0" rpy="0 1.5708 0"/>
+    <geometry><cylinder radius="0.01" length="0.08"/></geometry></visual></link>
   <joint name="hinge" type="revolute"><parent link="base"/><child link="arm"/><origin xyz="0.1 0 0"/><axis xyz="0 1 0"/>
     <limit lower="-1" upper="1" effort="1" velocity="1"/></joint>
   <link name="tip"><visual><geometry><sphere radius="0.01"/></geometry></visual></link>

@@ -6,8 +6,9 @@ import contextlib
 import os
 import secrets
 import sys
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Iterator, Protocol, Sequence
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -47,12 +48,12 @@ class MarkerData:
     def __iter__(self) -> Iterator[tuple[float, npt.NDArray[np.float64]]]:
         return zip(self.times.tolist(), self.markers)
 
-    def head(self, seconds: float) -> "MarkerData":
+    def head(self, seconds: float) -> MarkerData:
         """The frames of the first `seconds` [s] of the recording."""
         n = int(np.searchsorted(self.times, self.times[0] + seconds, side="right")) if len(self.times) else 0
         return MarkerData(self.times[:n], self.markers[:n], self.labels, self.rate)
 
-    def matched(self, names: Sequence[str], source: str = "markers") -> "MarkerData":
+    def matched(self, names: Sequence[str], source: str = "markers") -> MarkerData:
         """Reorder the columns to `names` (the model's markers), matching by label.
 
         A name absent from the data becomes an all-NaN column with a warning; labels the model

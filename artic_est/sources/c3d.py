@@ -167,7 +167,7 @@ def write_c3d(path: str | os.PathLike[str], data: MarkerData, units: str = "mm")
             f"{target}: {len(data)} frames from frame {first_frame} is beyond what C3D counts exactly "
             f"({_MAX_FRAMES} frames, frame numbers below 2**32); split the recording, shift its times to start near 0, or write .npz"
         )
-    missing = np.isnan(data.markers).any(axis=2)  # (T, M)
+    missing = np.any(np.isnan(data.markers), axis=2)  # (T, M)
     points = np.ones((4, len(data.labels), len(data)))
     points[:3] = np.where(missing[..., None], 0.0, data.markers / scale).transpose(2, 1, 0)
     c3d = ezc3d.c3d()

@@ -45,12 +45,14 @@ def read_npz(path: str | os.PathLike[str]) -> MarkerData:
             raise MarkerDataError(f"{source}: damaged NPZ archive ({error}); write it again") from None
     if labels.dtype.kind not in "US" or labels.ndim != 1:
         raise MarkerDataError(f"{source}: labels are {labels.dtype} of shape {labels.shape}, not a 1-D string array")
-    labels = [label.decode() if isinstance(label, bytes) else str(label) for label in labels.tolist()]
+    names = [label.decode() if isinstance(label, bytes) else str(label) for label in labels.tolist()]
     if rate is None:
-        rate = estimate_rate(np.asarray(times, dtype=float), source)
+        rate_hz = estimate_rate(np.asarray(times, dtype=float), source)
     elif rate.size != 1 or not float(rate) > 0:
         raise MarkerDataError(f"{source}: rate is {rate.tolist()}; store the capture rate in Hz, a positive number")
-    return checked(source, times, markers, labels, float(rate))
+    else:
+        rate_hz = float(rate)
+    return checked(source, times, markers, names, rate_hz)
 
 
 def write_npz(path: str | os.PathLike[str], data: MarkerData) -> None:

@@ -26,8 +26,9 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -124,21 +125,25 @@ class Truth:
     @property
     def n_outliers(self) -> int:
         """Number of outlier samples injected."""
+        assert self.outliers is not None  # __post_init__ sets every mask and event array
         return int(self.outliers.sum())
 
     @property
     def n_swaps(self) -> int:
         """Number of label-swap events injected."""
+        assert self.swaps is not None
         return len(self.swaps)
 
     @property
     def n_bursts(self) -> int:
         """Number of occlusion bursts injected."""
+        assert self.bursts is not None
         return len(self.bursts)
 
     @property
     def occlusion_ratio(self) -> float:
         """Fraction of marker samples hidden, i.i.d. and bursts together."""
+        assert self.occluded is not None
         return float(self.occluded.mean()) if self.occluded.size else 0.0
 
 
@@ -272,7 +277,7 @@ def _events(rng: np.random.Generator, per_s: float, time: Array, duration: Any) 
     seconds = float(time[-1] - time[0]) + (time[1] - time[0])
     n = rng.poisson(per_s * seconds)
     start = time[0] + rng.uniform(0, seconds, n)
-    length = rng.uniform(*duration, n) if isinstance(duration, tuple) else np.full(n, float(duration))
+    length = rng.uniform(duration[0], duration[1], n) if isinstance(duration, tuple) else np.full(n, float(duration))
     first = np.minimum(np.searchsorted(time, start), len(time) - 1)
     end = np.maximum(np.searchsorted(time, start + length), first + 1)
     return np.stack([first, np.minimum(end, len(time))], axis=1).astype(np.int64).reshape(n, 2)
@@ -452,7 +457,7 @@ def truth_path(markers_path: str | os.PathLike[str]) -> str:
 
 def write_truth(path: str | os.PathLike[str], truth: Truth) -> None:
     """Write a truth NPZ: DESIGN.md's keys (`TRUTH_KEYS`) plus qdd, labels, the injection masks and events, settings (JSON)."""
-    arrays = {
+    arrays: dict[str, Any] = {  # Any: np.savez's typed allow_pickle keyword would otherwise take the **arrays
         "time": truth.time,
         "q": truth.q,
         "qd": truth.qd,

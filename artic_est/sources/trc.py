@@ -12,7 +12,6 @@ import math
 import os
 import sys
 
-
 from ..errors import MarkerDataError
 from .base import MarkerData, atomic_output, checked, parse_numbers, read_text, unit_scale
 

@@ -40,8 +40,8 @@ import struct
 import threading
 import time as wallclock
 from collections import deque
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
-from typing import Iterator, Sequence
 
 import numpy as np
 import numpy.typing as npt
@@ -263,7 +263,7 @@ class UdpSource:
         """Close the socket."""
         self._socket.close()
 
-    def __enter__(self) -> "UdpSource":
+    def __enter__(self) -> UdpSource:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -284,7 +284,7 @@ class UdpSource:
         while not self.stop.is_set():
             try:
                 size = sock.recv_into(buffer)
-            except (socket.timeout, InterruptedError):
+            except (TimeoutError, InterruptedError):
                 now = wallclock.monotonic()
                 if now >= deadline or now - idle_since >= self.timeout:
                     return
@@ -519,7 +519,7 @@ class UdpPublisher:
         """Close the socket."""
         self._socket.close()
 
-    def __enter__(self) -> "UdpPublisher":
+    def __enter__(self) -> UdpPublisher:
         return self
 
     def __exit__(self, *exc: object) -> None:
