@@ -573,7 +573,7 @@ def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
          help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
     flag("--frames", type=_frame_count, default=None, metavar="N|all",
          help="'all' (the default): the whole recording, the parameters that maximise the tracking filter's likelihood of "
-         "every frame (consistent; about 1.5 s per second of 480 Hz finger data, 10 s for the 26-DOF hand; "
+         "every frame (consistent; about 1.3 s per second of 480 Hz finger data, 8 s for the 26-DOF hand; "
          f"by default the first {DEFAULT_CALIBRATION_S:g} s of a longer recording); "
          "or N frames chosen to span the motion, solved jointly with their poses (the paper: 20)")
     flag("--robust", nargs="?", const="huber", choices=["huber", "soft_l1", "cauchy"], default=None,
