@@ -141,7 +141,7 @@ def fit_poses(
         gradient *= free
         hessian = hessian * (free[:, :, None] & free[:, None, :]) + held[:, :, None] * eye
         diagonal = np.diagonal(hessian, axis1=1, axis2=2)
-        damped = hessian + damping[active, None, None] * (diagonal[:, :, None] * eye + 1e-9 * eye)
+        damped = hessian + damping[active, None, None] * diagonal[:, :, None] * eye + 1e-9 * eye  # the ridge: a coordinate nothing sees
         step = -np.linalg.solve(damped, gradient[:, :, None])[:, :, 0]
         predicted = -np.sum(step * (gradient + 0.5 * (hessian @ step[:, :, None])[:, :, 0]), axis=1)  # the model's decrease
         trial = integrate_poses(model, q[active], step)  # type: ignore[arg-type]  # numpy types solve()'s result floating[Any]
