@@ -276,7 +276,7 @@ def print_track_summary(model: MarkerModel, track, errors: np.ndarray | None) ->
 @command("track", "estimate joint angles from markers (the main job)", _track_arguments)
 def run_track(args: argparse.Namespace) -> int:
     from .io import check_angles_path, write_angles
-    from .sources.files import check_scale, read_markers
+    from .sources.files import check_scale, check_visible, read_markers
     from .sources.sim import read_truth, simulate, truth_path
     from .tracking import track_recording, tracking_errors, tune_jerk_psd
 
@@ -294,6 +294,7 @@ def run_track(args: argparse.Namespace) -> int:
     truth = None
     if args.markers:
         data = read_markers(args.markers, names=model.marker_names)
+        check_visible(data, args.markers)
         check_scale(data, model.size_m, args.markers)
         if os.path.isfile(truth_path(args.markers)):
             truth = read_truth(truth_path(args.markers))
@@ -609,7 +610,7 @@ def calibration_progress(stage: str, done: int, total: int) -> None:
 def run_calibrate(args: argparse.Namespace) -> int:
     from .calibration import calibrate
     from .io import check_output_path, write_calibrated_yaml
-    from .sources import check_scale, read_markers
+    from .sources.files import check_scale, check_visible, read_markers
 
     model = load_model(args)
     check_output_path(args.out)
@@ -618,6 +619,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
 
         check_figure_path(args.plot)
     data = read_markers(args.markers, names=model.marker_names)
+    check_visible(data, args.markers)
     check_scale(data, model.size_m, args.markers)
     try:
         frames = args.frames

@@ -101,6 +101,20 @@ def test_markers_in_mm_read_as_metres_are_refused(tmp_path, capsys):
     assert "mm" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", ["track", "calibrate"])
+def test_a_recording_with_no_marker_seen_is_refused_before_any_work(tmp_path, capsys, command):
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    data, _ = simulate(model, seconds=0.5, rate=100.0, seed=2)
+    markers = tmp_path / "unseen.npz"
+    write_markers(markers, MarkerData(data.times, np.full_like(data.markers, np.nan), data.labels, data.rate))
+    out = tmp_path / ("angles.csv" if command == "track" else "calib.yaml")
+    assert main([command, "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "none of the model's 7 markers is seen in any of its 50 frames" in err[0], err
+    assert "jerk_psd" not in captured.out and not out.exists()
+
+
 @pytest.mark.parametrize(
     "flags, fragment",
     [

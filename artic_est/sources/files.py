@@ -73,6 +73,19 @@ def write_markers(path: str | os.PathLike[str], data: MarkerData) -> None:
     writer(target, data)
 
 
+def check_visible(data: MarkerData, source: str) -> None:
+    """Refuse a recording in which no marker of the model is seen in any frame (nothing to track or calibrate).
+
+    Raises:
+        MarkerDataError: naming the file, its frame and marker counts, and the likely fix.
+    """
+    if len(data) == 0 or np.isnan(data.markers).any(axis=2).all():
+        raise MarkerDataError(
+            f"{source}: none of the model's {data.markers.shape[1]} markers is seen in any of its {len(data)} frames; "
+            "check that the file's labels are the config's marker names and that its columns hold numbers"
+        )
+
+
 def check_scale(data: MarkerData, model_size_m: float, source: str) -> None:
     """Refuse coordinates whose spread is implausible for the model: mm read as m, or m read as mm.
 
