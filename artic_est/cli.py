@@ -278,7 +278,7 @@ def run_track(args: argparse.Namespace) -> int:
     from .io import check_angles_path, write_angles
     from .sources.files import check_scale, check_visible, read_markers
     from .sources.sim import read_truth, simulate, truth_path
-    from .tracking import track_recording, tracking_errors, tune_jerk_psd
+    from .tracking import check_output_rate, track_recording, tracking_errors, tune_jerk_psd
 
     check_angles_path(args.out)  # outputs and rates refused before any work
     if args.plot:
@@ -296,6 +296,8 @@ def run_track(args: argparse.Namespace) -> int:
         data = read_markers(args.markers, names=model.marker_names)
         check_visible(data, args.markers)
         check_scale(data, model.size_m, args.markers)
+        if args.output_hz is not None:
+            check_output_rate(model, float(data.times[-1] - data.times[0]), args.output_hz)  # before any work
         if os.path.isfile(truth_path(args.markers)):
             truth = read_truth(truth_path(args.markers))
     else:

@@ -106,11 +106,32 @@ def make_filter(model: MarkerModel, record: bool = False, consider: bool = False
     return JerkEKF(model, record=record, **options)
 
 
-def output_times(times: Array, output_hz: float) -> Array:
-    """A regular grid at output_hz [Hz] spanning the recording's times [s]."""
+MAX_TRACK_BYTES = 4 * 2**30  # a track larger than this in memory is refused before any work
+
+
+def check_output_rate(model: MarkerModel, span_s: float, output_hz: float) -> None:
+    """Refuse an output grid whose track (q, qd, qdd, q_std, q_cov, markers used per row) would not fit in memory.
+
+    Raises:
+        TrackingError: naming the rows, the bytes and the highest rate that fits.
+    """
     if not output_hz > 0:
         raise TrackingError(f"--output-hz: {output_hz} is not a positive rate in Hz")
-    n = int(np.floor((times[-1] - times[0]) * output_hz + 1e-9)) + 1
+    row_bytes = 8 * (model.nq + 3 * model.nv + model.nv**2 + 3) + 2 * model.n_markers
+    rows = span_s * output_hz + 1
+    if rows * row_bytes > MAX_TRACK_BYTES:
+        most = (MAX_TRACK_BYTES / row_bytes - 1) / max(span_s, 1e-9)
+        raise TrackingError(
+            f"--output-hz: {output_hz:g} Hz over {span_s:.3g} s is {rows:.3g} rows, about {rows * row_bytes / 2**30:.3g} GiB; "
+            f"give a rate of at most {most:.3g} Hz"
+        )
+
+
+def output_times(model: MarkerModel, times: Array, output_hz: float) -> Array:
+    """A regular grid at output_hz [Hz] spanning the recording's times [s], its track checked to fit in memory."""
+    span = float(times[-1] - times[0])
+    check_output_rate(model, span, output_hz)
+    n = int(np.floor(span * output_hz + 1e-9)) + 1
     return times[0] + np.arange(n) / output_hz
 
 
@@ -136,7 +157,7 @@ def filter_recording(
     if len(data) == 0:
         raise TrackingError("the recording has no frame")
     ekf = make_filter(model, record=record, consider=consider, **ekf_options)
-    grid = None if output_hz is None else output_times(data.times, output_hz)
+    grid = None if output_hz is None else output_times(model, data.times, output_hz)
     rows = _Rows(ekf)
     g = 0
     start = wallclock.perf_counter()
@@ -194,7 +215,7 @@ def smoothed_track(model: MarkerModel, smoothed: Smoothed, filtered: Track, outp
     nv = model.nv
     time, q, va, cov = smoothed.time, smoothed.q, np.hstack([smoothed.qd, smoothed.qdd]), smoothed.cov
     if output_hz is not None:
-        grid = output_times(time, output_hz)
+        grid = output_times(model, time, output_hz)
         index = np.clip(np.searchsorted(time, grid, side="right") - 1, 0, len(time) - 1)
         rows_q, rows_va, rows_std, rows_cov = [], [], [], []
         cap = max_variances(model)

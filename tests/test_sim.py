@@ -276,6 +276,7 @@ def test_truth_path_is_beside_the_markers():
     [
         ({"seconds": 0}, "seconds"),
         ({"seconds": 0.001}, "frame"),
+        ({"seconds": 1e9}, "GiB in memory; give at most"),
         ({"rate": -1}, "rate"),
         ({"rate": float("nan")}, "rate"),
         ({"noise": -0.001}, "noise"),
@@ -323,6 +324,7 @@ def test_cli_writes_markers_and_truth(tmp_path, capsys, ext):
     [
         ["--rate", "0"],
         ["--seconds", "-1"],
+        ["--seconds", "1e9"],
         ["--occlusion", "1"],
         ["--noise", "-0.1"],
         ["--outliers", "2"],

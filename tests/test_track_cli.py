@@ -115,6 +115,19 @@ def test_a_recording_with_no_marker_seen_is_refused_before_any_work(tmp_path, ca
     assert "jerk_psd" not in captured.out and not out.exists()
 
 
+def test_an_output_rate_whose_track_would_not_fit_in_memory_is_refused_before_any_work(tmp_path, capsys):
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    data, _ = simulate(model, seconds=0.5, rate=100.0, seed=2)
+    markers = tmp_path / "trial.npz"
+    write_markers(markers, data)
+    out = tmp_path / "angles.csv"
+    assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(out), "--output-hz", "1e12"]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "--output-hz: 1e+12 Hz over 0.49 s" in err[0] and "GiB; give a rate of at most" in err[0], err
+    assert "jerk_psd" not in captured.out and not out.exists()
+
+
 @pytest.mark.parametrize(
     "flags, fragment",
     [

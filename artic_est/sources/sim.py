@@ -304,6 +304,9 @@ def _check(name: str, value: float, unit: str, ok: bool, want: str) -> float:
     return value
 
 
+MAX_SIMULATION_BYTES = 4 * 2**30  # a simulation larger than this in memory is refused before any work
+
+
 def simulate(
     model: MarkerModel,
     seconds: float = 10.0,
@@ -352,6 +355,13 @@ def simulate(
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise MarkerDataError(f"seed: {seed!r} is not valid; give a non-negative integer")
     n_frames = round(seconds * rate)
+    frame_bytes = 8 * (13 * model.n_markers + model.nq + 2 * model.nv) + 2 * model.n_markers  # the arrays built per frame
+    if n_frames * frame_bytes > MAX_SIMULATION_BYTES:
+        most = MAX_SIMULATION_BYTES / frame_bytes / rate
+        raise MarkerDataError(
+            f"seconds: {seconds:g} s at {rate:g} Hz is {n_frames:.3g} frames, about {n_frames * frame_bytes / 2**30:.3g} GiB "
+            f"in memory; give at most {most:.3g} s"
+        )
     if n_frames < 2:
         raise MarkerDataError(f"seconds: {seconds} s at {rate} Hz is {n_frames} frame(s); give at least two frames")
     if swaps > 0 and model.n_markers < 2:
