@@ -221,6 +221,8 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
     flag = parser.add_argument
     flag("--markers", metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz); without it: a simulated recording "
          "(10 s, 480 Hz, 3 mm noise, 10 %% occlusion) tracked against its truth")
+    flag("--allow-truncated", action="store_true",
+         help="read a .trc / .tsv with fewer rows than its header announces (refused otherwise: a truncated export)")
     flag("--out", default="angles.csv", metavar="FILE", help="angles .csv or .npz, or for OpenSim .mot (degrees) or .sto "
          "(degrees, with stds) (default angles.csv)")
     flag("--smooth", action="store_true", help="write the RTS-smoothed estimates (offline)")
@@ -293,7 +295,7 @@ def run_track(args: argparse.Namespace) -> int:
         return run_track_live(args, model)
     truth = None
     if args.markers:
-        data = read_markers(args.markers, names=model.marker_names)
+        data = read_markers(args.markers, names=model.marker_names, allow_truncated=args.allow_truncated)
         check_visible(data, args.markers)
         check_scale(data, model.size_m, args.markers)
         if args.output_hz is not None:
@@ -574,6 +576,8 @@ def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     flag = parser.add_argument
     flag("--markers", required=True, metavar="FILE",
          help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
+    flag("--allow-truncated", action="store_true",
+         help="read a .trc / .tsv with fewer rows than its header announces (refused otherwise: a truncated export)")
     flag("--frames", type=_frame_count, default=None, metavar="N|all",
          help="'all' (the default): the whole recording, the parameters that maximise the tracking filter's likelihood of "
          "every frame (consistent; about 1.3 s per second of 480 Hz finger data, 8 s for the 26-DOF hand; "
@@ -620,7 +624,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
         from .plots import check_figure_path
 
         check_figure_path(args.plot)
-    data = read_markers(args.markers, names=model.marker_names)
+    data = read_markers(args.markers, names=model.marker_names, allow_truncated=args.allow_truncated)
     check_visible(data, args.markers)
     check_scale(data, model.size_m, args.markers)
     try:

@@ -193,6 +193,30 @@ def test_missing_file_and_unknown_extension(tmp_path):
         read_markers(tmp_path / "x.xyz")
 
 
+@pytest.mark.parametrize("kind", ["trc", "tsv"])
+def test_a_truncated_trc_or_tsv_is_refused_unless_allowed(tmp_path, capsys, kind):
+    """The header announces 3 frames, the file holds 2: a truncated export, refused in one line naming both counts."""
+    path = tmp_path / f"cut.{kind}"
+    if kind == "trc":
+        path.write_text(trc_text().rsplit("3\t0.02", 1)[0])
+        key = "NumFrames"
+    else:
+        path.write_text("NO_OF_FRAMES\t3\nFREQUENCY\t200\nNO_OF_MARKERS\t1\nMARKER_NAMES\ta\n1.0\t2.0\t3.0\n1.1\t2.1\t3.1\n")
+        key = "NO_OF_FRAMES"
+    with pytest.raises(MarkerDataError) as error:
+        read_markers(path)
+    assert f"{key} is 3 but the file has 2 rows: it looks truncated" in str(error.value) and "--allow-truncated" in str(error.value)
+    assert len(read_markers(path, allow_truncated=True)) == 2
+    assert f"{key} is 3 but the file has 2 rows" in capsys.readouterr().err
+
+
+def test_more_rows_than_announced_are_read_with_a_warning(tmp_path, capsys):
+    path = tmp_path / "long.tsv"
+    path.write_text("NO_OF_FRAMES\t1\nFREQUENCY\t200\nNO_OF_MARKERS\t1\nMARKER_NAMES\ta\n1.0\t2.0\t3.0\n1.1\t2.1\t3.1\n")
+    assert len(read_markers(path)) == 2
+    assert "NO_OF_FRAMES is 1 but the file has 2 rows" in capsys.readouterr().err
+
+
 @pytest.fixture
 def c3d_bytes(tmp_path) -> bytes:
     write_c3d(tmp_path / "good.c3d", recording(seed=4, n_frames=64))

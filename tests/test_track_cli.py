@@ -128,6 +128,23 @@ def test_an_output_rate_whose_track_would_not_fit_in_memory_is_refused_before_an
     assert "jerk_psd" not in captured.out and not out.exists()
 
 
+def test_a_truncated_export_is_refused_by_track_unless_allowed(tmp_path, capsys):
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    data, _ = simulate(model, seconds=0.5, rate=100.0, seed=2)
+    whole = tmp_path / "whole.trc"
+    write_markers(whole, data)
+    lines = whole.read_text().splitlines(keepends=True)
+    cut = tmp_path / "cut.trc"
+    cut.write_text("".join(lines[:-10]))  # the header still announces 50 frames
+    out = tmp_path / "angles.csv"
+    assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(cut), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "NumFrames is 50 but the file has 40 rows: it looks truncated" in err[0], err
+    assert not out.exists()
+    assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(cut), "--out", str(out), "--allow-truncated"]) == 0
+    assert len(_rows(out)) == 40
+
+
 @pytest.mark.parametrize(
     "flags, fragment",
     [

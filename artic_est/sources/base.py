@@ -167,6 +167,29 @@ def checked(source: str, times: npt.ArrayLike, markers: npt.ArrayLike, labels: S
     return data
 
 
+def check_frame_count(source: str, key: str, announced: str | None, rows: int, allow_truncated: bool) -> None:
+    """A header's frame count against the rows read: fewer rows is a truncated file, refused unless `allow_truncated`.
+
+    More rows than announced (a header not updated after editing) is read with a warning.
+
+    Raises:
+        MarkerDataError: fewer rows than the header announces, naming both counts and the fix.
+    """
+    if announced is None or announced.strip() == str(rows):
+        return
+    try:
+        expected = int(announced)
+    except ValueError:
+        print(f"warning: {source}: {key} is {announced!r}, not a frame count; read {rows} rows", file=sys.stderr)
+        return
+    if expected > rows and not allow_truncated:
+        raise MarkerDataError(
+            f"{source}: {key} is {expected} but the file has {rows} rows: it looks truncated; "
+            f"export it again, or pass --allow-truncated to read the {rows} rows"
+        )
+    print(f"warning: {source}: {key} is {expected} but the file has {rows} rows", file=sys.stderr)
+
+
 def parse_numbers(
     rows: Sequence[Sequence[str]], line_numbers: Sequence[int], columns: Sequence[str], source: str, required: Sequence[int] = ()
 ) -> npt.NDArray[np.float64]:

@@ -15,9 +15,10 @@ from .npz import read_npz, write_npz
 from .trc import read_trc, write_trc
 from .tsv import read_tsv
 
-_READERS: dict[str, Callable[[str], MarkerData]] = {
+_READERS: dict[str, Callable[..., MarkerData]] = {
     ".c3d": read_c3d, ".csv": read_csv, ".npz": read_npz, ".trc": read_trc, ".tsv": read_tsv,
 }
+_COUNTED = {".trc", ".tsv"}  # formats whose header announces a frame count (allow_truncated)
 _WRITERS: dict[str, Callable[[str, MarkerData], None]] = {
     ".c3d": write_c3d, ".csv": write_csv, ".npz": write_npz, ".trc": write_trc,
 }
@@ -27,13 +28,14 @@ _FIX_M = {".csv": "remove the '# units:' line", ".c3d": "set POINT:UNITS to m", 
 _MAX_FRAMES_CHECKED = 200
 
 
-def read_markers(path: str | os.PathLike[str], names: Sequence[str] | None = None) -> MarkerData:
+def read_markers(path: str | os.PathLike[str], names: Sequence[str] | None = None, allow_truncated: bool = False) -> MarkerData:
     """Read a marker file (.c3d, .trc, .tsv, .csv, .npz), in [m].
 
     Args:
         path: The file; its extension chooses the format.
         names: The model's markers; when given, the columns are matched to them by label
             (see MarkerData.matched: absent ones NaN with a warning, extra ones dropped).
+        allow_truncated: Read a TRC / TSV with fewer rows than its header announces (else refused).
 
     Returns:
         The recording, times (T,) in [s], markers (T, M, 3) in [m], NaN = missing.
@@ -46,11 +48,12 @@ def read_markers(path: str | os.PathLike[str], names: Sequence[str] | None = Non
         raise MarkerDataError(f"{source}: no such file")
     if os.path.isdir(source):
         raise MarkerDataError(f"{source}: is a folder, not a marker file")
-    reader = _READERS.get(os.path.splitext(source)[1].lower())
+    extension = os.path.splitext(source)[1].lower()
+    reader = _READERS.get(extension)
     if reader is None:
         raise MarkerDataError(f"{source}: unknown marker file type; supported: {', '.join(_READERS)}")
     try:
-        data = reader(source)
+        data = reader(source, allow_truncated=allow_truncated) if extension in _COUNTED else reader(source)
     except OSError as error:
         raise MarkerDataError(f"{source}: cannot read ({error.strerror or error})") from None
     return data if names is None else data.matched(list(names), source=source)

@@ -10,19 +10,19 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 
 from ..errors import MarkerDataError
-from .base import MarkerData, atomic_output, checked, parse_numbers, read_text, unit_scale
+from .base import MarkerData, atomic_output, check_frame_count, checked, parse_numbers, read_text, unit_scale
 
 _KEYS = ("DataRate", "CameraRate", "NumFrames", "NumMarkers", "Units", "OrigDataRate", "OrigDataStartFrame", "OrigNumFrames")
 
 
-def read_trc(path: str | os.PathLike[str]) -> MarkerData:
+def read_trc(path: str | os.PathLike[str], allow_truncated: bool = False) -> MarkerData:
     """Read a TRC file.
 
     Args:
         path: The .trc file; Units mm, cm or m.
+        allow_truncated: Read a file with fewer rows than its header announces (with a warning).
 
     Returns:
         The recording in [m], times from the Time column in [s], rate DataRate in [Hz].
@@ -64,8 +64,7 @@ def read_trc(path: str | os.PathLike[str]) -> MarkerData:
         rows.append((cells + [""] * width)[:width])
         numbers.append(number)
     table = parse_numbers(rows, numbers, columns, source, required=(1,))
-    if header.get("NumFrames", str(len(rows))) != str(len(rows)):
-        print(f"warning: {source}: NumFrames is {header['NumFrames']} but the file has {len(rows)} rows", file=sys.stderr)
+    check_frame_count(source, "NumFrames", header.get("NumFrames"), len(rows), allow_truncated)
     return checked(source, table[:, 1], table[:, 2:].reshape(len(rows), n_markers, 3) * scale, labels, rate)
 
 

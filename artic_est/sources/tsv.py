@@ -9,21 +9,21 @@ Without a Time column the time of row k is k / FREQUENCY. An empty cell, `nan`, 
 from __future__ import annotations
 
 import os
-import sys
 
 import numpy as np
 
 from ..errors import MarkerDataError
-from .base import MarkerData, checked, estimate_rate, parse_numbers, read_text
+from .base import MarkerData, check_frame_count, checked, estimate_rate, parse_numbers, read_text
 
 _MM = 1e-3  # [m] per mm; QTM exports 3D data in mm
 
 
-def read_tsv(path: str | os.PathLike[str]) -> MarkerData:
+def read_tsv(path: str | os.PathLike[str], allow_truncated: bool = False) -> MarkerData:
     """Read a Qualisys TSV file of 3D marker data.
 
     Args:
         path: The .tsv file.
+        allow_truncated: Read a file with fewer rows than its header announces (with a warning).
 
     Returns:
         The recording in [m], labels from MARKER_NAMES, times from the Time column (else
@@ -84,9 +84,7 @@ def read_tsv(path: str | os.PathLike[str]) -> MarkerData:
         times = np.arange(len(table)) / frequency
     else:
         raise MarkerDataError(f"{source}: no FREQUENCY in the header and no Time column; export either")
-    announced = header.get("NO_OF_FRAMES", [str(len(table))])[0]
-    if announced != str(len(table)):
-        print(f"warning: {source}: NO_OF_FRAMES is {announced} but the file has {len(table)} rows", file=sys.stderr)
+    check_frame_count(source, "NO_OF_FRAMES", header.get("NO_OF_FRAMES", [None])[0], len(table), allow_truncated)
     return checked(source, times, markers, names, frequency or estimate_rate(times, source))
 
 
