@@ -101,7 +101,12 @@ def read_urdf(path: str | Path) -> UrdfInfo:
     marker_links = []
     for link in links:
         joint = joint_of_child.get(link)
-        if link.startswith(MARKER_PREFIX) and joint is not None and joint.type == "fixed":
+        if link.startswith(MARKER_PREFIX) and joint is not None:
+            if joint.type != "fixed":
+                raise ConfigError(
+                    f"{path}: link '{link}' is a marker (its name starts with '{MARKER_PREFIX}') but hangs on the {joint.type} "
+                    f"joint '{joint.name}'; make that joint fixed, or rename the link"
+                )
             marker_links.append((link[len(MARKER_PREFIX):], joint.parent, joint.xyz))
     return UrdfInfo(path, links, joints, roots[0], tuple(marker_links))
 

@@ -432,3 +432,6 @@ def test_check_scale_catches_mm_read_as_m_and_the_reverse():
     in_km = MarkerData(data.times, data.markers / 1000, data.labels, data.rate)
     with pytest.raises(MarkerDataError, match="trial.c3d: .* probably in m but read as mm: set POINT:UNITS to m"):
         check_scale(in_km, model_size_m=0.2, source="trial.c3d")
+    in_cm = MarkerData(data.times, data.markers * 100, data.labels, data.rate)  # the hint names the unit the scale fits
+    with pytest.raises(MarkerDataError, match=r"probably in cm: set Units to cm on line 3"):
+        check_scale(in_cm, model_size_m=0.2, source="trial.trc")

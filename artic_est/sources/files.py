@@ -22,8 +22,8 @@ _COUNTED = {".trc", ".tsv"}  # formats whose header announces a frame count (all
 _WRITERS: dict[str, Callable[[str, MarkerData], None]] = {
     ".c3d": write_c3d, ".csv": write_csv, ".npz": write_npz, ".trc": write_trc,
 }
-# How to fix a file whose coordinates are in mm but read as m, and the reverse, per extension.
-_FIX_MM = {".csv": "add a first line '# units: mm'", ".c3d": "set POINT:UNITS to mm", ".trc": "set Units to mm on line 3"}
+# How to fix a file whose coordinates are in another unit than they are read in, per extension.
+_FIX_UNIT = {".csv": "add a first line '# units: {unit}'", ".c3d": "set POINT:UNITS to {unit}", ".trc": "set Units to {unit} on line 3"}
 _FIX_M = {".csv": "remove the '# units:' line", ".c3d": "set POINT:UNITS to m", ".trc": "set Units to m on line 3"}
 _MAX_FRAMES_CHECKED = 200
 
@@ -116,7 +116,8 @@ def check_scale(data: MarkerData, model_size_m: float, source: str) -> None:
     span = float(np.median(spans))
     extension = os.path.splitext(source)[1].lower()
     if span > 20 * model_size_m:
-        fix = f"the file is probably in mm: {_FIX_MM.get(extension, 'convert it to m')}"
+        unit = "mm" if span > 300 * model_size_m else "cm"  # the unit that brings the spread nearest the model's
+        fix = f"the file is probably in {unit}: {_FIX_UNIT.get(extension, 'convert it to m').format(unit=unit)}"
     elif span < model_size_m / 50:
         fix = f"the file is probably in m but read as mm: {_FIX_M.get(extension, 'convert it to m')}"
     else:
