@@ -223,12 +223,20 @@ class JerkEKF:
         return self._estimate(t, q_std, used, gated, nis, n_used, len(self._coupling) if n_used else 0)
 
     def predict(self, t: float) -> Estimate:
-        """Predict to time t [s] with no measurement (for output between frames)."""
+        """The estimate at time t [s] without a measurement (output between frames, a control loop's now).
+
+        The filter stays at its last update: a frame exposed before t but arriving after it (as
+        frames do) is still taken by `step`, as long as it is newer than the last update.
+        """
         if not self.initialized:
             raise TrackingError("predict() before the first frame: call step(t, frame) first")
-        self._predict_to(t)
-        none = np.zeros(self.model.n_markers, dtype=np.bool_)
-        return self._estimate(t, self._q_std.copy(), none, none)
+        kept = self._kept_state()
+        try:
+            self._predict_to(t)
+            none = np.zeros(self.model.n_markers, dtype=np.bool_)
+            return self._estimate(t, self._q_std.copy(), none, none)
+        finally:
+            self._restore_state(kept)
 
     # internals -------------------------------------------------------------------------------
 
@@ -264,6 +272,13 @@ class JerkEKF:
             self.q = self._advance(self.q, dq)
             self.time = t
         return dt
+
+    def _kept_state(self) -> tuple:
+        """What a prediction changes, to be put back (`predict` leaves the filter at its last update)."""
+        return self.q, self.va.copy(), self.cov.copy(), self.time, self._q_std
+
+    def _restore_state(self, kept: tuple) -> None:
+        self.q, self.va, self.cov, self.time, self._q_std = kept
 
     def _advance(self, q: Array, dq: Array) -> Array:
         """q ⊕ dq (a new array) inside the joint limits, at a limit no motion outwards."""

@@ -95,6 +95,13 @@ class ParameterEKF(JerkEKF):
 
     # the filter's steps, with the parameter block --------------------------------------------
 
+    def _kept_state(self) -> tuple:
+        return super()._kept_state(), self.cross.copy()
+
+    def _restore_state(self, kept: tuple) -> None:
+        base, self.cross = kept
+        super()._restore_state(base)
+
     def _predict_to(self, t: float) -> float:
         dt = super()._predict_to(t)
         if dt > 0:  # C <- F C, per coordinate F = [[1, dt, dt²/2], [0, 1, dt], [0, 0, 1]]

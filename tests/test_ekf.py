@@ -148,9 +148,27 @@ def test_update_with_every_marker_missing_equals_a_pure_prediction(finger, recor
     updated = ekf.step(t, np.full((finger.n_markers, 3), np.nan))
     predicted = twin.predict(t)
     assert_close(updated.q, predicted.q, atol=0)
-    assert_close(ekf.va, twin.va, atol=0)
-    assert_close(ekf.cov, twin.cov, atol=0)
+    assert_close(np.r_[updated.qd, updated.qdd], np.r_[predicted.qd, predicted.qdd], atol=0)
+    assert_close(updated.q_std, predicted.q_std, atol=0)
     assert updated.dof == 0 and not updated.used.any()
+
+
+def test_a_frame_exposed_before_the_latest_prediction_is_still_taken(finger, recording):
+    """A control loop predicts to its now; the frame exposed just before arrives after it: step takes it as if no predict() came."""
+    data, _ = recording
+    frames = list(data)
+    ekf = JerkEKF(finger)
+    for t, frame in frames[:100]:
+        ekf.step(t, frame)
+    twin = copy.deepcopy(ekf)
+    t, frame = frames[100]
+    ekf.predict(t + 0.004)  # the loop's now, past the frame's exposure
+    late = ekf.step(t, frame)
+    plain = twin.step(t, frame)
+    assert_close(late.q, plain.q, atol=1e-12)
+    assert_close(late.q_std, plain.q_std, atol=1e-12)
+    with pytest.raises(TrackingError, match="time goes backwards"):
+        ekf.step(t - 0.01, frame)  # older than the last update: refused
 
 
 def test_covariance_stays_symmetric_positive_definite_over_1e5_steps(finger):

@@ -71,10 +71,10 @@ def test_a_frame_with_every_marker_missing_is_a_pure_prediction(name, seed, dt):
         ekf.step(t, frame)
     twin = copy.deepcopy(ekf)
     t = ekf.time + dt
-    ekf.step(t, np.full((model.n_markers, 3), np.nan))
-    twin.predict(t)
-    assert_close(ekf.q, twin.q, atol=0)
-    assert_close(ekf.cov, twin.cov, atol=0)
+    stepped = ekf.step(t, np.full((model.n_markers, 3), np.nan))
+    predicted = twin.predict(t)  # the twin stays at its last update
+    assert_close(stepped.q, predicted.q, atol=0)
+    assert_close(np.r_[stepped.qd, stepped.qdd, stepped.q_std], np.r_[predicted.qd, predicted.qdd, predicted.q_std], atol=0)
 
 
 @PROPERTY
