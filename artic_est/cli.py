@@ -450,8 +450,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     from .tracking import filter_source, make_filter
 
     stop = threading.Event()
-    warm_up, zero = JerkEKF(model), model.positions(model.neutral())
-    warm_up.step(0.0, zero), warm_up.step(1e-3, zero)  # load the compiled kernels before the first datagram
+    JerkEKF(model).warm_up()  # the compiled kernels loaded before the first datagram
     consider = model.param_covariance is not None and args.consider
     ekf = make_filter(model, consider=consider, refine=args.refine)
     nv = model.nv

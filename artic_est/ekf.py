@@ -14,6 +14,7 @@ update works in information form on the q block (kernels.gated_update).
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -221,6 +222,18 @@ class JerkEKF:
         if record:
             self._record(t, dt, *prior, restart=False)
         return self._estimate(t, q_std, used, gated, nis, n_used, len(self._coupling) if n_used else 0)
+
+    def warm_up(self) -> None:
+        """Load the compiled kernels (tens of ms the first time) on a private twin, so the first real step costs what the others do.
+
+        The filter itself is left as it was (not started by it).
+        """
+        twin = copy.deepcopy(self)
+        twin.history = None
+        zero = self.model.positions(self.model.neutral())
+        twin.step(0.0, zero)
+        twin.step(1e-3, zero)
+        twin.predict(2e-3)
 
     def predict(self, t: float) -> Estimate:
         """The estimate at time t [s] without a measurement (output between frames, a control loop's now).

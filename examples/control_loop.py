@@ -17,6 +17,7 @@ def main(seconds: float = 2.0) -> float:
     model = ae.MarkerModel.from_plugin("index_finger")
     markers, truth = ae.simulate(model, seconds=seconds, rate=480.0, noise=0.003, occlusion=0.1, seed=1)
     ekf = ae.JerkEKF(model)
+    ekf.warm_up()  # the compiled kernels loaded now, not at the first frame
     flexion = model.joint_tangent_index("mcp_flex")
     errors = []
     next_frame = 0

@@ -171,6 +171,18 @@ def test_a_frame_exposed_before_the_latest_prediction_is_still_taken(finger, rec
         ekf.step(t - 0.01, frame)  # older than the last update: refused
 
 
+def test_warm_up_leaves_the_filter_as_it_was(finger, recording):
+    """warm_up() loads the kernels on a twin: the filter is not started, and its run equals one without it."""
+    data, _ = recording
+    warmed, plain = JerkEKF(finger, record=True), JerkEKF(finger, record=True)
+    warmed.warm_up()
+    assert not warmed.initialized and warmed.history is not None and len(warmed.history.time) == 0
+    for t, frame in list(data)[:50]:
+        a, b = warmed.step(t, frame), plain.step(t, frame)
+    assert_close(a.q, b.q, atol=0)
+    assert_close(a.q_std, b.q_std, atol=0)
+
+
 def test_covariance_stays_symmetric_positive_definite_over_1e5_steps(finger):
     data, _ = simulate(finger, seconds=1e5 / 480, rate=480.0, occlusion=0.2, bursts=2.0, burst_s=0.3, seed=5)
     ekf = JerkEKF(finger)
