@@ -25,7 +25,7 @@ predicted from the others. Here:
   The posterior is the per-frame information at the filtered poses with the prior.
 
 Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames (the
-index finger: 27 directions, about 25 s for 10,000 frames on 2 cores).
+index finger: 27 directions, 25–30 s for 10,000 frames on 2 cores).
 """
 
 from __future__ import annotations

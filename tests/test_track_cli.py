@@ -101,6 +101,15 @@ def test_markers_in_mm_read_as_metres_are_refused(tmp_path, capsys):
     assert "mm" in capsys.readouterr().err
 
 
+def _refused_before_any_work(capsys, argv: list[str], out) -> str:
+    """Run the CLI; assert exit 2, one error line, no tuning line and no output file; return the line."""
+    assert main([*argv, "--out", str(out)]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "jerk_psd" not in captured.out and not out.exists(), (err, captured.out)
+    return err[0]
+
+
 @pytest.mark.parametrize("command", ["track", "calibrate"])
 def test_a_recording_with_no_marker_seen_is_refused_before_any_work(tmp_path, capsys, command):
     model = MarkerModel.from_yaml(INDEX_FINGER)
@@ -108,11 +117,8 @@ def test_a_recording_with_no_marker_seen_is_refused_before_any_work(tmp_path, ca
     markers = tmp_path / "unseen.npz"
     write_markers(markers, MarkerData(data.times, np.full_like(data.markers, np.nan), data.labels, data.rate))
     out = tmp_path / ("angles.csv" if command == "track" else "calib.yaml")
-    assert main([command, "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(out)]) == 2
-    captured = capsys.readouterr()
-    err = captured.err.strip().splitlines()
-    assert len(err) == 1 and "none of the model's 7 markers is seen in any of its 50 frames" in err[0], err
-    assert "jerk_psd" not in captured.out and not out.exists()
+    line = _refused_before_any_work(capsys, [command, "--config", str(INDEX_FINGER), "--markers", str(markers)], out)
+    assert "none of the model's 7 markers is seen in any of its 50 frames" in line
 
 
 def test_an_output_rate_whose_track_would_not_fit_in_memory_is_refused_before_any_work(tmp_path, capsys):
@@ -120,12 +126,9 @@ def test_an_output_rate_whose_track_would_not_fit_in_memory_is_refused_before_an
     data, _ = simulate(model, seconds=0.5, rate=100.0, seed=2)
     markers = tmp_path / "trial.npz"
     write_markers(markers, data)
-    out = tmp_path / "angles.csv"
-    assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(out), "--output-hz", "1e12"]) == 2
-    captured = capsys.readouterr()
-    err = captured.err.strip().splitlines()
-    assert len(err) == 1 and "--output-hz: 1e+12 Hz over 0.49 s" in err[0] and "GiB; give a rate of at most" in err[0], err
-    assert "jerk_psd" not in captured.out and not out.exists()
+    argv = ["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--output-hz", "1e12"]
+    line = _refused_before_any_work(capsys, argv, tmp_path / "angles.csv")
+    assert "--output-hz: 1e+12 Hz over 0.49 s" in line and "GiB; give a rate of at most" in line
 
 
 def test_a_truncated_export_is_refused_by_track_unless_allowed(tmp_path, capsys):
