@@ -251,6 +251,28 @@ class JerkEKF:
         finally:
             self._restore_state(kept)
 
+    def restarts_at(self, t: float) -> bool:
+        """True when `step(t, ...)` would (re)start the track by IK: before the first frame, or the track lost by t [s]."""
+        return not self.initialized or self._lost(t)
+
+    def predicted_markers(self, t: float) -> tuple[Array, Array, Array]:
+        """The markers as predicted for time t [s], the filter left at its last update (for labelling points).
+
+        Returns:
+            (positions (M, 3) [m], their Jacobian d position / d q (M, 3, nv), the covariance of
+            the state (3 nv, 3 nv) at t); positions and Jacobian are the model's buffers, valid
+            until its next kinematics call.
+        """
+        if not self.initialized:
+            raise TrackingError("predicted_markers() before the first frame: call step(t, frame) first")
+        kept = self._kept_state()
+        try:
+            self._predict_to(t)
+            positions, jac = self.model.kinematics(self.q)
+            return positions, jac, self.cov
+        finally:
+            self._restore_state(kept)
+
     # internals -------------------------------------------------------------------------------
 
     def _measure(self, t: float, frame: Array) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], Array, int, int, float, float]:

@@ -461,6 +461,12 @@ class MarkerModel:
         return out
 
     @property
+    def root_markers(self) -> npt.NDArray[np.bool_]:
+        """Markers (M,) on the root body: moved by no joint (only by a floating base's pose)."""
+        first = 6 if self.floating else 0
+        return ~self._support[:, first:].any(axis=1)
+
+    @property
     def size_m(self) -> float:
         """A typical size of the body [m]: the largest marker spread at the zero pose."""
         positions = self.positions(self.neutral())

@@ -1,0 +1,149 @@
+"""Unlabelled markers labelled by the filter: the cost kernel, the start search, shuffled points, strays and swaps."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from artic_est.assignment import LabellingFilter, label_recording, match_points, search_assignment
+from artic_est.ekf import JerkEKF
+from artic_est.errors import TrackingError
+from artic_est.kernels import FORBIDDEN, assignment_costs
+from artic_est.model import MarkerModel
+from artic_est.sources.base import MarkerData
+from artic_est.sources.sim import simulate
+
+from conftest import CHAIN_FLOATING, INDEX_FINGER, ROOT, assert_close
+
+HAND = ROOT / "plugins" / "hand" / "model.yaml"
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+def shuffled(frame: np.ndarray, rng: np.random.Generator, strays: int = 0, spread_m: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's visible points shuffled, with strays near them: (points (K, 3), true marker per point, -1 = stray)."""
+    seen = np.flatnonzero(~np.isnan(frame[:, 0]))
+    lo, hi = np.nanmin(frame, axis=0) - spread_m, np.nanmax(frame, axis=0) + spread_m
+    points = np.vstack([frame[seen], rng.uniform(lo, hi, (strays, 3))])
+    owner = np.concatenate([seen, np.full(strays, -1)])
+    order = rng.permutation(len(points))
+    return points[order], owner[order]
+
+
+def joint_rmse(model: MarkerModel, qs: np.ndarray, truth_q: np.ndarray) -> np.ndarray:
+    errors = np.array([model.difference(t, q) for t, q in zip(truth_q, qs)])
+    return np.sqrt(np.mean(errors**2, axis=0))
+
+
+def test_costs_are_the_mahalanobis_distances_to_the_prediction(finger: MarkerModel) -> None:
+    rng = np.random.default_rng(0)
+    data, _ = simulate(finger, seconds=0.2, rate=480, noise=0.003, seed=0)
+    ekf = JerkEKF(finger)
+    for t, frame in data:
+        ekf.step(t, frame)
+    t = float(data.times[-1]) + 1 / 480
+    positions, jac, cov = ekf.predicted_markers(t)
+    points = positions[[2, 0, 5]] + rng.normal(0, 0.004, (3, 3))
+    points = np.vstack([points, [[np.nan] * 3]])
+    costs = np.empty((finger.n_markers, len(points) + finger.n_markers))
+    assert assignment_costs(cov, jac, positions, ekf.variance, points, ekf.gate, costs) == 3
+    for i in range(finger.n_markers):
+        s = jac[i] @ cov[: finger.nv, : finger.nv] @ jac[i].T + ekf.variance[i] * np.eye(3)
+        for k in range(3):
+            r = points[k] - positions[i]
+            d2 = r @ np.linalg.solve(s, r)
+            assert costs[i, k] == (pytest.approx(d2, rel=1e-9) if d2 <= ekf.gate else FORBIDDEN)
+        assert costs[i, 3] == FORBIDDEN  # the NaN point
+        assert costs[i, 4 + i] == pytest.approx(ekf.gate)
+    frame, marker_point, n = match_points(costs, points)
+    assert list(marker_point[[2, 0, 5]]) == [0, 1, 2] and n == 3
+    assert_close(frame[[2, 0, 5]], points[:3])
+    assert np.isnan(frame[[1, 3, 4, 6]]).all()
+    points[1, 2] = np.inf
+    assert assignment_costs(cov, jac, positions, ekf.variance, points, ekf.gate, costs) == -1
+
+
+def test_shuffled_points_with_strays_track_as_well_as_labels(finger: MarkerModel) -> None:
+    """Labels dropped, points shuffled every frame, 2 strays per frame: RMSE within 1.1x the labelled run."""
+    rng = np.random.default_rng(1)
+    data, truth = simulate(finger, seconds=3.0, rate=480, noise=0.003, occlusion=0.1, seed=3)
+    labelled = JerkEKF(finger)
+    base = np.array([labelled.step(t, f).q for t, f in data])
+    labeller = LabellingFilter(JerkEKF(finger))
+    qs, wrong, visible = [], 0, 0
+    for t, frame in data:
+        points, owner = shuffled(frame, rng, strays=2)
+        qs.append(labeller.step(t, points).q)
+        for i in range(finger.n_markers):
+            if i in owner:
+                visible += 1
+                k = labeller.marker_point[i]
+                wrong += k < 0 or owner[k] != i
+    assert wrong / visible < 0.02
+    assert np.all(joint_rmse(finger, np.array(qs), truth.q) <= 1.1 * joint_rmse(finger, base, truth.q))
+    counts = labeller.counts
+    assert counts.frames == len(data) and counts.searches >= 1
+    assert counts.unassigned >= 0.9 * 2 * len(data)  # the strays are left out
+    assert "left out" in counts.summary()
+
+
+def test_a_label_swap_becomes_a_re_match(finger: MarkerModel) -> None:
+    data, truth = simulate(finger, seconds=3.0, rate=480, noise=0.003, occlusion=0.05, swaps=3.0, seed=4)
+    assert truth.n_swaps > 0
+    plain = JerkEKF(finger)
+    plain_q = np.array([plain.step(t, f).q for t, f in data])
+    relabelled, counts = label_recording(finger, data, hint=True)
+    tracker = JerkEKF(finger)
+    qs = np.array([tracker.step(t, f).q for t, f in relabelled])
+    assert counts.relabelled > 0
+    owner = np.tile(np.arange(finger.n_markers), (len(data), 1))
+    for first, end, i, j in truth.swaps:
+        owner[first:end, [i, j]] = owner[first:end, [j, i]]
+    clean = np.take_along_axis(data.markers, np.argsort(owner, axis=1)[:, :, None], axis=1)
+    seen = ~np.isnan(clean[:, :, 0]) & ~np.isnan(relabelled.markers[:, :, 0])
+    assert np.mean(np.all(relabelled.markers[seen] == clean[seen], axis=1)) > 0.99
+    assert np.max(joint_rmse(finger, qs, truth.q)) < np.max(joint_rmse(finger, plain_q, truth.q))
+
+
+@pytest.mark.parametrize(("config", "margin", "trials"), [(CHAIN_FLOATING, 0.1, 3), (HAND, 0.3, 2)], ids=["chain_floating", "hand"])
+def test_the_start_search_labels_a_floating_body_in_any_pose(config, margin: float, trials: int) -> None:
+    model = MarkerModel.from_yaml(config)
+    rng = np.random.default_rng(5)
+    for trial in range(trials):
+        q = model.random_configuration(rng, margin=margin)
+        q[:3] += rng.uniform(-0.3, 0.3, 3)
+        turn = rng.normal(size=4)
+        q[3:7] = turn / np.linalg.norm(turn)
+        frame = model.positions(q) + rng.normal(0, 0.001, (model.n_markers, 3))
+        points, owner = shuffled(frame, rng, strays=1, spread_m=0.05)
+        marker_point = search_assignment(model, points, seed=trial)
+        seen = marker_point >= 0
+        right = owner[marker_point[seen]] == np.flatnonzero(seen)
+        assert np.count_nonzero(right) >= model.n_markers - 1  # a stray within the noise of a marker may take its place
+
+
+def test_unlabelled_recording_in_any_column_order_is_labelled(finger: MarkerModel) -> None:
+    data, _ = simulate(finger, seconds=1.0, rate=240, noise=0.002, occlusion=0.1, seed=6)
+    order = np.random.default_rng(6).permutation(finger.n_markers)
+    anonymous = MarkerData(data.times, data.markers[:, order], tuple(f"p{k}" for k in range(finger.n_markers)), data.rate)
+    labelled, counts = label_recording(finger, anonymous)
+    agree = np.all(labelled.markers == data.markers, axis=2) | np.isnan(data.markers[:, :, 0])
+    assert agree.mean() > 0.99
+    assert labelled.labels == finger.marker_names and counts.searches >= 1
+
+
+def test_bad_frames_are_refused(finger: MarkerModel) -> None:
+    labeller = LabellingFilter(JerkEKF(finger))
+    frame = finger.positions(finger.neutral())
+    bad = frame.copy()
+    bad[0, 0] = np.inf
+    with pytest.raises(TrackingError, match="inf"):
+        labeller.step(0.0, bad)
+    labeller.step(0.0, frame)
+    with pytest.raises(TrackingError, match="inf"):
+        labeller.step(0.01, bad)
+    with pytest.raises(TrackingError, match="needs 7"):
+        LabellingFilter(JerkEKF(finger), hint=True).step(0.0, frame[:5])
