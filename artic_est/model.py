@@ -464,7 +464,7 @@ class MarkerModel:
     def root_markers(self) -> npt.NDArray[np.bool_]:
         """Markers (M,) on the root body: moved by no joint (only by a floating base's pose)."""
         first = 6 if self.floating else 0
-        return ~self._support[:, first:].any(axis=1)
+        return np.asarray(self._support[:, first:].sum(axis=1) == 0)
 
     @property
     def size_m(self) -> float:
