@@ -227,7 +227,7 @@ def test_sigterm_ends_live_tracking_with_a_complete_file(tmp_path, finger: Marke
     assert process.returncode == 0, stderr
     summary = next(line for line in stdout.splitlines() if line.startswith("udp: "))
     received = int(summary.split("received ")[1].split(",")[0])
-    malformed = int(summary.split("malformed ")[1].split(";")[0])
+    malformed = int(summary.split("malformed ")[1].split(",")[0])
     assert received == stream.sent and malformed == stream.garbage
     lines = out.read_text().splitlines()
     assert lines[0].startswith("time,mcp_abd,mcp_abd_std")
@@ -252,3 +252,71 @@ def test_simulate_stream_command_sends_paced_frames(finger: MarkerModel, capsys)
     assert source.counts.received == len(received) > 0
     assert source.counts.malformed > 0 and source.counts.lost > 0
     assert np.all(np.diff(received) > 0)
+
+
+@pytest.mark.timeout(60)
+def test_a_sender_restart_is_a_new_segment_and_the_filter_reacquires(finger: MarkerModel, capsys) -> None:
+    """The sender restarts (numbering and clock from 0): every frame used, times follow on, the track restarts by IK."""
+    data, truth = simulate(finger, seconds=1.5, rate=240, noise=0.002, seed=7)  # the clock goes back 1.5 s: a restart
+    source = UdpSource("udp://127.0.0.1:0", finger.marker_names, timeout=1.0, seconds=30)
+    sender = threading.Thread(target=lambda: [stream_markers(source.url, data, realtime=False) for _ in range(2)])
+    with source:
+        sender.start()
+        track, _ = filter_source(finger, source)
+        sender.join(timeout=10)
+    counts = source.counts
+    assert (counts.received, counts.restarts, counts.late, counts.lost) == (2 * len(data), 1, 0, 0)
+    assert np.all(np.diff(track.time) > 0)
+    assert "the sender restarted (its clock went back" in capsys.readouterr().err
+    n, shift = len(data), track.time[len(data)] - data.times[0]
+    first = tracking_errors(finger, track, truth.time, truth.q)[:n][track.time[:n] > SETTLE_S]
+    second = tracking_errors(finger, track, truth.time + shift, truth.q)[n:][track.time[n:] - shift > SETTLE_S]
+    rmse_first, rmse_second = (np.sqrt(np.mean(e**2, axis=0)) for e in (first, second))
+    assert np.all(rmse_second < 1.5 * rmse_first + np.radians(0.5)), np.degrees([rmse_first, rmse_second])
+
+
+@pytest.mark.timeout(20)
+def test_junk_datagrams_do_not_keep_an_idle_stream_open() -> None:
+    source = UdpSource("udp://127.0.0.1:0", LABELS, timeout=0.3)
+    stop = threading.Event()
+
+    def junk() -> None:
+        while not stop.is_set():
+            _send_all(source.url, [b"not a frame"])
+            time.sleep(0.01)
+
+    sender = threading.Thread(target=junk)
+    with source:
+        _send_all(source.url, [encode_frame(0, 0.0, np.zeros((3, 3)))])
+        sender.start()
+        try:
+            assert [t for t, _ in source] == [0.0]  # ends at the idle timeout although datagrams keep coming
+        finally:
+            stop.set()
+            sender.join()
+    assert source.counts.malformed > 0
+
+
+@pytest.mark.timeout(60)
+def test_unlabelled_points_over_udp_are_labelled_by_the_filter(finger: MarkerModel) -> None:
+    from artic_est.assignment import LabellingFilter, labelled_frames
+
+    data, truth = simulate(finger, seconds=1.0, rate=480, noise=0.003, occlusion=0.2, seed=8)
+    rng = np.random.default_rng(8)
+    datagrams = []
+    for k, (t, frame) in enumerate(data):
+        points = frame[~np.isnan(frame[:, 0])]
+        datagrams.append(encode_frame(k, t, points[rng.permutation(len(points))]))
+    source = UdpSource("udp://127.0.0.1:0", finger.marker_names, timeout=0.5, unlabelled=True)
+    assert not source.labelled
+    with source:
+        _send_all(source.url, datagrams)
+        ekf = JerkEKF(finger)
+        labeller = LabellingFilter(ekf)
+        track, _ = filter_source(finger, labelled_frames(labeller, source), ekf=ekf)
+    assert len(track) == len(data) == source.counts.received
+    offline, _ = filter_recording(finger, data)
+    settled = track.time > SETTLE_S
+    rmse = np.sqrt(np.mean(tracking_errors(finger, track, truth.time, truth.q)[settled] ** 2, axis=0))
+    labelled_rmse = np.sqrt(np.mean(tracking_errors(finger, offline, truth.time, truth.q)[offline.time > SETTLE_S] ** 2, axis=0))
+    assert np.all(rmse <= 1.1 * labelled_rmse), np.degrees([rmse, labelled_rmse])

@@ -28,7 +28,9 @@ Estimate datagram (`UdpPublisher`), binary little-endian::
 `UdpSource` counts and skips, never raising: malformed datagrams (bad magic, size, JSON, marker
 count, a non-finite time or an infinite coordinate), duplicates (a sequence number already seen),
 late ones (a sequence number below the newest, or a timestamp before the newest accepted frame);
-lost frames are the sequence numbers never seen between the first and the newest.
+lost frames are the sequence numbers never seen between the first and the newest. A sender that
+restarts (its numbering or clock jumps back) starts a new segment, said on stderr and counted
+(`sequence.FrameOrder`: wrap-around, absurd gaps and time shifts).
 """
 
 from __future__ import annotations
@@ -37,9 +39,9 @@ import json
 import math
 import socket
 import struct
+import sys
 import threading
 import time as wallclock
-from collections import deque
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 
@@ -48,6 +50,7 @@ import numpy.typing as npt
 
 from ..errors import MarkerDataError
 from .base import MarkerData
+from .sequence import FrameOrder
 
 Array = npt.NDArray[np.float64]
 
@@ -58,8 +61,6 @@ ESTIMATE_HEADER = struct.Struct("<4sIdII")  # magic, seq, t [s], nq, nv: 24 byte
 ESTIMATE_TAIL = struct.Struct("<dI")  # nis, markers_used
 MAX_DATAGRAM = 65507
 """Largest UDP payload over IPv4 [bytes]."""
-SEEN_WINDOW = 4096
-"""Sequence numbers remembered for duplicate detection; an older repeat counts as late."""
 POLL_S = 0.05
 """How often a waiting receiver checks its stop event [s]."""
 
@@ -117,14 +118,19 @@ def _json_point(value: object) -> list[float]:
     return [float(v) for v in point]
 
 
-def decode_frame(datagram: bytes, labels: Sequence[str], index: dict[str, int] | None = None) -> tuple[int, float, Array]:
-    """(seq, t [s], markers (M, 3) [m]) of a marker datagram (binary or JSON), or MalformedDatagram."""
+def decode_frame(
+    datagram: bytes, labels: Sequence[str], index: dict[str, int] | None = None, any_count: bool = False
+) -> tuple[int, float, Array]:
+    """(seq, t [s], markers (M, 3) [m]) of a marker datagram (binary or JSON), or MalformedDatagram.
+
+    With any_count (unlabelled points): any number of points, the labels and names ignored.
+    """
     m = len(labels)
     if datagram[:4] == FRAME_MAGIC:
         if len(datagram) < FRAME_HEADER.size:
             raise MalformedDatagram("truncated header")
         _, seq, t, n = FRAME_HEADER.unpack_from(datagram)
-        if n != m or len(datagram) != FRAME_HEADER.size + 24 * n:
+        if (n != m and not any_count) or len(datagram) != FRAME_HEADER.size + 24 * n:
             raise MalformedDatagram(f"{n} markers in {len(datagram)} bytes, expected {m}")
         markers = np.frombuffer(datagram, dtype="<f8", count=3 * n, offset=FRAME_HEADER.size).reshape(n, 3)
     elif datagram[:1] in (b"{", b" ", b"\n", b"\t", b"\r"):
@@ -139,10 +145,12 @@ def decode_frame(datagram: bytes, labels: Sequence[str], index: dict[str, int] |
             raise MalformedDatagram("seq is not a uint32")
         if isinstance(t, bool) or not isinstance(t, (int, float)):
             raise MalformedDatagram("t is not a number")
+        if isinstance(body, dict) and any_count:
+            body = list(body.values())
         if isinstance(body, list):
-            if len(body) != m:
+            if len(body) != m and not any_count:
                 raise MalformedDatagram(f"{len(body)} markers, expected {m}")
-            markers = np.array([_json_point(p) for p in body], dtype=float).reshape(m, 3)
+            markers = np.array([_json_point(p) for p in body], dtype=float).reshape(len(body), 3)
         elif isinstance(body, dict):
             index = index if index is not None else {name: i for i, name in enumerate(labels)}
             markers = np.full((m, 3), np.nan)
@@ -171,6 +179,7 @@ class UdpCounts:
         late: Datagrams skipped for arriving after a newer frame (seq or timestamp backwards).
         duplicate: Datagrams skipped for repeating a sequence number already seen.
         malformed: Datagrams skipped for not being a valid marker frame.
+        restarts: Times the sender restarted (its numbering or clock jumped: `sequence.FrameOrder`).
     """
 
     received: int = 0
@@ -178,6 +187,7 @@ class UdpCounts:
     late: int = 0
     duplicate: int = 0
     malformed: int = 0
+    restarts: int = 0
 
     @property
     def skipped(self) -> int:
@@ -190,10 +200,10 @@ class UdpCounts:
         return self.received + self.skipped
 
     def summary(self) -> str:
-        """One line: received, lost, late, duplicate, malformed."""
+        """One line: received, lost, late, duplicate, malformed, sender restarts."""
         return (
             f"received {self.received}, lost {self.lost}, late {self.late}, "
-            f"duplicate {self.duplicate}, malformed {self.malformed}"
+            f"duplicate {self.duplicate}, malformed {self.malformed}, restarts {self.restarts}"
         )
 
 
@@ -212,6 +222,8 @@ class UdpSource:
         rate: Nominal frame rate [Hz], for MarkerSource users; 0 = unknown.
         seconds: End the stream this long after opening [s]; None = no limit.
         stop: Ends the stream when set (e.g. from a signal handler).
+        unlabelled: Points without labels (`--unlabelled`): a datagram may hold any number of
+            points, names are ignored, and each frame yields its visible points (K, 3) only.
 
     Attributes:
         counts: UdpCounts, updated as datagrams arrive.
@@ -227,6 +239,7 @@ class UdpSource:
         rate: float = 0.0,
         seconds: float | None = None,
         stop: threading.Event | None = None,
+        unlabelled: bool = False,
     ) -> None:
         if labels is None:
             if n_markers is None or n_markers < 1:
@@ -235,6 +248,7 @@ class UdpSource:
         if not timeout > 0:
             raise MarkerDataError(f"timeout: {timeout} s is not > 0; give the idle time that ends the stream in s")
         self.labels: tuple[str, ...] = tuple(labels)
+        self.labelled = not unlabelled
         self.rate: float = float(rate)
         self.timeout = float(timeout)
         self.seconds = seconds
@@ -271,13 +285,9 @@ class UdpSource:
 
     def __iter__(self) -> Iterator[tuple[float, Array]]:
         sock, counts, labels, index = self._socket, self.counts, self.labels, self._index
-        seen: set[int] = set()
-        order: deque[int] = deque()
-        first = newest = -1
-        newest_t = -math.inf
-        unique = 0
+        order = FrameOrder(counts)
         deadline = math.inf if self.seconds is None else self._opened + self.seconds
-        idle_since = wallclock.monotonic()
+        idle_since = wallclock.monotonic()  # of the last frame used: junk or late datagrams do not keep the stream up
         buffer = bytearray(MAX_DATAGRAM)
         view = memoryview(buffer)
         sock.settimeout(POLL_S)
@@ -294,40 +304,22 @@ class UdpSource:
                     return
                 raise
             self.last_receive_s = wallclock.perf_counter()
-            idle_since = wallclock.monotonic()
-            if idle_since >= deadline:
+            now = wallclock.monotonic()
+            if now >= deadline or now - idle_since >= self.timeout:
                 return
             try:
-                seq, t, markers = decode_frame(bytes(view[:size]), labels, index)
+                seq, t, markers = decode_frame(bytes(view[:size]), labels, index, any_count=not self.labelled)
             except MalformedDatagram:
                 counts.malformed += 1
                 continue
-            if seq in seen:
-                counts.duplicate += 1
+            used_t = order.accept(seq, t)
+            if order.event is not None:
+                print(f"udp: {order.event}", file=sys.stderr, flush=True)
+                order.event = None
+            if used_t is None:
                 continue
-            if first >= 0 and (seq < newest or t < newest_t):
-                counts.late += 1
-                if seq > first:  # it arrived, too late to use: not lost
-                    unique += 1
-                    self._remember(seq, seen, order)
-                    newest = max(newest, seq)
-                    counts.lost = newest - first + 1 - unique
-                continue
-            if first < 0:
-                first = seq
-            newest, newest_t = seq, t
-            unique += 1
-            self._remember(seq, seen, order)
-            counts.lost = newest - first + 1 - unique
-            counts.received += 1
-            yield t, markers
-
-    @staticmethod
-    def _remember(seq: int, seen: set[int], order: deque[int]) -> None:
-        seen.add(seq)
-        order.append(seq)
-        if len(order) > SEEN_WINDOW:
-            seen.discard(order.popleft())
+            idle_since = now
+            yield used_t, (markers[~np.isnan(markers[:, 0])] if not self.labelled else markers)
 
 
 # the sender -----------------------------------------------------------------------------------
