@@ -1,0 +1,341 @@
+"""NatNet: the simulated Motive speaks the protocol `natnet`'s own client reads; NatNetSource maps, counts and tracks."""
+
+from __future__ import annotations
+
+import socket
+import struct
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from artic_est.errors import MarkerDataError
+from artic_est.model import MarkerModel
+from artic_est.sources.base import MarkerData
+from artic_est.sources.natnet import MarkerMap, NatNetSource, frame_points, parse_natnet_url
+from artic_est.sources.natnet_server import (
+    LABELLED,
+    NAT_CONNECT,
+    NAT_REQUEST,
+    NAT_RESPONSE,
+    NAT_SERVERINFO,
+    NAT_UNRECOGNIZED_REQUEST,
+    NatNetServer,
+    encode_frame,
+    encode_model_definitions,
+    serve_natnet,
+)
+from artic_est.sources.sim import simulate
+from artic_est.tracking import filter_recording, filter_source, tracking_errors
+
+from conftest import INDEX_FINGER, assert_close
+
+try:
+    import natnet
+except ImportError:  # the live extra is not installed: only the tests without a natnet client run
+    natnet = None
+needs_natnet = pytest.mark.skipif(natnet is None, reason="needs the natnet package (pip install 'artic-est[live]')")
+
+SETTLE_S = 0.2  # the filter's convergence from its first-frame IK
+TIMEOUT_S = 0.5  # the sources' idle timeout: the end of a served recording
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+def _f32(markers: np.ndarray) -> np.ndarray:
+    return np.asarray(markers, dtype=np.float32).astype(float)
+
+
+def _receive(server: NatNetServer, labels, **options) -> tuple[NatNetSource, np.ndarray, np.ndarray]:
+    """Every (t, markers) a NatNetSource yields from `server` until the recording ends."""
+    with NatNetSource(server.url, labels, timeout=TIMEOUT_S, seconds=30, **options) as source:
+        frames = list(source)
+    assert frames, source.counts.summary()
+    return source, np.array([t for t, _ in frames]), np.array([m for _, m in frames])
+
+
+@needs_natnet
+@pytest.mark.parametrize("version", [(4, 1), (3, 1)], ids=["natnet4.1", "natnet3.1"])
+@pytest.mark.timeout(30)
+def test_natnets_own_client_reads_the_simulated_motive(finger: MarkerModel, version: tuple[int, int]) -> None:
+    """The plain natnet API, unicast: server info, model definitions and every frame with the recording's values."""
+    data, _ = simulate(finger, seconds=0.25, rate=480, occlusion=0.1, seed=1)
+    frames, descriptions = [], []
+    with NatNetServer(data, natnet_version=version, set_name="Finger") as server:
+        client = natnet.NatNetClient(server_ip_address="127.0.0.1", local_ip_address="127.0.0.1", command_port=server.command_port,
+                                     data_port=server.data_port, use_multicast=False)  # fmt: skip
+        client.on_data_frame_received_event.handlers.append(frames.append)
+        client.on_data_description_received_event.handlers.append(descriptions.append)
+        with client:
+            info = client.server_info
+            client.request_modeldef()
+            client.run_async()
+            assert server.wait(10)
+            deadline = time.monotonic() + 5
+            while (len(frames) < len(data) or not descriptions) and time.monotonic() < deadline:
+                time.sleep(0.02)
+    assert info.application_name == "artic-est simulated Motive"
+    assert info.nat_net_protocol_version == natnet.Version(*version, 0, 0)
+    (marker_set,) = descriptions[0].marker_sets
+    assert marker_set.name == "Finger" and marker_set.marker_names == tuple(f"Finger:{label}" for label in data.labels)
+    assert [f.prefix.frame_number for f in frames] == list(range(len(data)))
+    for k, frame in enumerate(frames):
+        assert frame.suffix.timestamp == data.times[k]
+        visible = ~np.isnan(data.markers[k]).any(axis=1)
+        (streamed,) = frame.marker_sets
+        assert streamed.model_name == "Finger"
+        assert_close(np.array(streamed.marker_pos_list)[visible], _f32(data.markers[k][visible]), atol=0)
+        labelled = frame.labeled_markers
+        assert [(m.model_id, m.marker_id) for m in labelled] == [(1, j + 1) for j in range(len(data.labels))]
+        assert [m.occluded for m in labelled] == list(~visible)
+        assert all(m.has_model and m.residual >= 0 for m in labelled)
+        assert_close(np.array([m.pos for m in labelled])[visible], _f32(data.markers[k][visible]), atol=0)
+
+
+@needs_natnet
+@pytest.mark.timeout(30)
+def test_source_gets_every_frame_in_model_order(finger: MarkerModel, capsys) -> None:
+    """Labels in another order, one unknown marker, one model marker absent: model order, NaN, one warning, one notice."""
+    data, _ = simulate(finger, seconds=0.5, rate=480, seed=2)
+    names = list(finger.marker_names)
+    absent = names[2]
+    served = [j for j in range(len(names)) if j != 2][::-1]
+    stray = np.random.default_rng(0).normal(size=(len(data), 1, 3))
+    markers = np.concatenate([data.markers[:, served], stray], axis=1)
+    recording = MarkerData(data.times, markers, [names[j] for j in served] + ["zz"], data.rate)
+    with NatNetServer(recording, set_name="Hand") as server:
+        source, times, markers = _receive(server, names)
+    err = capsys.readouterr().err
+    assert f"model markers absent from the data, treated as missing: [{absent!r}]" in err
+    assert "ignoring labels the model does not use: ['Hand:zz']" in err
+    assert (source.counts.received, source.counts.lost, source.counts.late, source.counts.malformed) == (len(data), 0, 0, 0)
+    assert source.counts.summary() == f"received {len(data)}, lost 0, late 0, malformed 0"
+    assert source.labelled and source.rate == 0 and source.labels == tuple(names)
+    assert source.server_info.nat_net_protocol_version == natnet.Version(4, 1, 0, 0)
+    assert np.isfinite(source.last_receive_s)
+    assert_close(times, data.times, atol=0)
+    assert np.isnan(markers[:, 2]).all()
+    keep = [j for j in range(len(names)) if j != 2]
+    assert_close(markers[:, keep], _f32(data.markers[:, keep]), atol=0)
+
+
+@needs_natnet
+@pytest.mark.parametrize("marker_sets", [True, False], ids=["marker-set-data", "labelled-markers-only"])
+@pytest.mark.timeout(30)
+def test_occluded_markers_are_nan(finger: MarkerModel, marker_sets: bool) -> None:
+    """From the marker set's data, or (its streaming off) from the labelled markers by asset id and member."""
+    data, _ = simulate(finger, seconds=0.5, rate=480, occlusion=0.2, seed=3)
+    with NatNetServer(data, marker_sets=marker_sets, prefixed=False) as server:
+        source, _, markers = _receive(server, finger.marker_names)
+    assert source.counts.received == len(data)
+    hidden = np.isnan(data.markers)
+    assert hidden.any() and np.array_equal(np.isnan(markers), hidden)
+    assert_close(markers[~hidden], _f32(data.markers[~hidden]), atol=0)
+
+
+def _parsed(packet: bytes, kind, version=(4, 1)):
+    """A packet of ours read by natnet's own parser."""
+    return kind.read_from_buffer(natnet.PacketBuffer(packet[4:]), natnet.Version(*version))
+
+
+@needs_natnet
+def test_marker_names_match_with_or_without_their_set_prefix_and_flags_win() -> None:
+    """'Hand:a', 'Hand_b' and 'c' all match; an occluded flag makes NaN even at a real position; 0, 0, 0 is missing."""
+    definitions = _parsed(encode_model_definitions({"Hand": ["Hand:a", "Hand_b", "c", "d"]}), natnet.DataDescriptions)
+    marker_map = MarkerMap.build(definitions, ["c", "b", "a", "d"])
+    assert marker_map.missing == () and marker_map.extra == ()
+    positions = np.array([[1.0, 2, 3], [4, 5, 6], [7, 8, 9], [0, 0, 0]])
+    labelled = np.zeros(2, dtype=LABELLED)
+    labelled["id"] = [(1 << 16) | 2, (1 << 16) | 1]  # b occluded (model-filled at its position), a visible
+    labelled["pos"] = positions[[1, 0]]
+    labelled["flags"] = [0x01 | 0x04 | 0x08, 0x02 | 0x08]
+    frame = _parsed(encode_frame(5, 0.5, {"Hand": positions}, labelled, np.array([[0.5, 0.5, 0.5]])), natnet.DataFrame)
+    markers = marker_map.markers(frame)
+    assert_close(markers[[0, 2]], positions[[2, 0]], atol=0)
+    assert np.isnan(markers[[1, 3]]).all()
+    points = frame_points(frame)  # labels ignored: visible labelled markers, then the legacy unlabelled ones
+    assert_close(points, [[1.0, 2, 3], [0.5, 0.5, 0.5]], atol=0)
+    with pytest.raises(MarkerDataError, match="no marker label in common"):
+        MarkerMap.build(definitions, ["x", "y"])
+    with pytest.raises(MarkerDataError, match="describes no marker set"):
+        MarkerMap.build(_parsed(encode_model_definitions({}), natnet.DataDescriptions), ["a"])
+
+
+@needs_natnet
+@pytest.mark.timeout(30)
+def test_frame_number_gaps_are_counted_lost(finger: MarkerModel) -> None:
+    data, _ = simulate(finger, seconds=0.5, rate=480, seed=4)
+    with NatNetServer(data, loss=0.1, seed=2) as server:
+        source, times, _ = _receive(server, finger.marker_names)
+        counts = server.counts
+    assert counts.dropped > 0 and counts.sent + counts.dropped == len(data)
+    assert source.counts.received == counts.sent
+    last = int(np.searchsorted(data.times, times[-1]))  # drops after the last frame received cannot be seen
+    assert source.counts.lost == sum(1 for k in counts.dropped_frames if k < last)
+    assert np.all(np.diff(times) > 0)
+
+
+@needs_natnet
+@pytest.mark.timeout(60)
+def test_tracking_from_the_simulated_motive(finger: MarkerModel) -> None:
+    """filter_source over NatNet: errors within the filter's own 2σ and close to the offline filter's."""
+    data, truth = simulate(finger, seconds=1.5, rate=480, noise=0.003, occlusion=0.05, seed=3)
+    with NatNetServer(data) as server, NatNetSource(server.url, finger.marker_names, timeout=TIMEOUT_S, seconds=30) as source:
+        track, _ = filter_source(finger, source)
+    assert len(track) == source.counts.received == len(data)
+    settled = track.time > SETTLE_S
+    errors = tracking_errors(finger, track, truth.time, truth.q)[settled]
+    coverage = np.mean(np.abs(errors) <= 2 * track.q_std[settled], axis=0)
+    assert np.all(coverage > 0.8), coverage
+    offline, _ = filter_recording(finger, data)
+    offline_errors = tracking_errors(finger, offline, truth.time, truth.q)[offline.time > SETTLE_S]
+    rmse, offline_rmse = (np.sqrt(np.mean(e**2, axis=0)) for e in (errors, offline_errors))
+    assert np.all(rmse < 1.2 * offline_rmse + np.radians(0.1)), np.degrees([rmse, offline_rmse])
+
+
+def _sorted_rows(points: np.ndarray) -> np.ndarray:
+    return points[np.lexsort(points.T[::-1])]
+
+
+@needs_natnet
+@pytest.mark.parametrize("labelled", [True, False], ids=["asset-and-strays", "no-asset"])
+@pytest.mark.timeout(30)
+def test_unlabelled_yields_every_point_seen(finger: MarkerModel, labelled: bool) -> None:
+    data, _ = simulate(finger, seconds=0.25, rate=480, occlusion=0.2, seed=5)
+    strays = np.random.default_rng(1).uniform(-0.2, 0.2, size=(len(data), 2, 3))
+    strays[::3, 1] = np.nan  # a reflection seen every other frame or so
+    with NatNetServer(data, labelled=labelled, unlabelled=strays, seed=1) as server:
+        with NatNetSource(server.url, finger.marker_names, timeout=TIMEOUT_S, unlabelled=True) as source:
+            frames = list(source)
+    assert not source.labelled and source.marker_map is None
+    assert len(frames) == len(data)
+    for k, (t, points) in enumerate(frames):
+        expected = np.concatenate([data.markers[k], strays[k]])
+        expected = expected[~np.isnan(expected).any(axis=1)]
+        assert t == data.times[k]
+        assert_close(_sorted_rows(points), _sorted_rows(_f32(expected)), atol=0)
+
+
+@needs_natnet
+@pytest.mark.timeout(30)
+def test_no_server_is_a_one_line_error() -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:  # bound, never answers
+        silent.bind(("127.0.0.1", 0))
+        url = f"natnet://127.0.0.1:{silent.getsockname()[1]}"
+        with pytest.raises(MarkerDataError) as error:
+            NatNetSource(url, ["a"])
+    message = str(error.value)
+    assert message == f"--source {url}: no NatNet server answered in 2 s; check Motive's streaming is on, in unicast"
+
+
+@needs_natnet
+@pytest.mark.timeout(30)
+def test_a_server_without_the_models_markers_is_refused_and_leaves_no_thread(finger: MarkerModel) -> None:
+    data, _ = simulate(finger, seconds=0.25, rate=480, seed=6)
+    before = threading.active_count()
+    with NatNetServer(data) as server:
+        with pytest.raises(MarkerDataError, match="no marker label in common with the model"):
+            NatNetSource(server.url, ["x", "y"])
+        deadline = time.monotonic() + 5
+        while server.clients and time.monotonic() < deadline:  # NAT_DISCONNECT on the way out
+            time.sleep(0.01)
+        assert server.clients == []
+    assert threading.active_count() == before
+
+
+@needs_natnet
+@pytest.mark.timeout(30)
+def test_stop_and_close_end_the_stream_cleanly(finger: MarkerModel) -> None:
+    data, _ = simulate(finger, seconds=5.0, rate=240, seed=7)
+    before = threading.active_count()
+    stop = threading.Event()
+    with NatNetServer(data) as server:
+        source = NatNetSource(server.url, finger.marker_names, stop=stop)
+        with source:
+            taken = 0
+            for _ in source:
+                taken += 1
+                if taken == 20:
+                    stop.set()
+            assert taken == 20
+        stop.clear()
+        assert list(source) == []  # closed: ends at once
+        source.close()  # idempotent
+    assert threading.active_count() == before
+
+
+@needs_natnet
+@pytest.mark.timeout(30)
+def test_serve_natnet_serves_one_pass_and_stops_on_request(finger: MarkerModel) -> None:
+    data, _ = simulate(finger, seconds=0.25, rate=480, seed=8)
+    servers: list[NatNetServer] = []
+    result: dict = {}
+    thread = threading.Thread(target=lambda: result.update(counts=serve_natnet("natnet://127.0.0.1:0?data=0", data, ready=servers.append)))
+    thread.start()
+    deadline = time.monotonic() + 10
+    while not servers and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with NatNetSource(servers[0].url, finger.marker_names, timeout=TIMEOUT_S) as source:
+        received = sum(1 for _ in source)
+    thread.join(10)
+    assert not thread.is_alive()
+    counts = result["counts"]
+    assert (counts.frames, counts.sent, counts.passes, counts.clients) == (len(data), len(data), 1, 1) and received == len(data)
+    stop = threading.Event()
+    stop.set()  # no client ever comes: stop ends serving
+    assert serve_natnet("natnet://127.0.0.1:0?data=0", data, stop=stop).passes == 0
+
+
+@pytest.mark.timeout(30)
+def test_the_command_port_answers_like_motive(finger: MarkerModel) -> None:
+    """Raw packets: server info (279 bytes, the data port), FrameRate, an unrecognized request."""
+    data, _ = simulate(finger, seconds=0.25, rate=480, seed=9)
+    with NatNetServer(data) as server, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client:
+        client.bind(("127.0.0.1", 0))
+        client.settimeout(5)
+        address = ("127.0.0.1", server.command_port)
+        client.sendto(struct.pack("<HH", NAT_CONNECT, 5) + b"Ping\0", address)
+        info = client.recv(65536)
+        assert struct.unpack_from("<HH", info) == (NAT_SERVERINFO, 279) and len(info) == 4 + 279
+        assert struct.unpack_from("<BBBBBBBBQHB", info, 4 + 256) == (3, 1, 0, 0, 4, 1, 0, 0, 10**9, server.data_port, 0)
+        deadline = time.monotonic() + 5
+        while not server.clients and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert server.clients == [client.getsockname()]
+        client.sendto(struct.pack("<HH", NAT_REQUEST, 10) + b"FrameRate\0", address)
+        response = b""
+        while response[:2] != NAT_RESPONSE.to_bytes(2, "little"):  # frames stream to us meanwhile
+            response = client.recv(65536)
+        assert struct.unpack("<HHf", response) == (NAT_RESPONSE, 4, 480.0)
+        client.sendto(struct.pack("<HH", 77, 0), address)
+        while response[:2] != NAT_UNRECOGNIZED_REQUEST.to_bytes(2, "little"):
+            response = client.recv(65536)
+
+
+@pytest.mark.parametrize(
+    "url",
+    ["127.0.0.1", "natnet://", "natnet://127.0.0.1:99999", "natnet://127.0.0.1:port", "natnet://127.0.0.1?rate=1",
+     "natnet://127.0.0.1?data=x", "natnet://[::1]", "udp://127.0.0.1:1510"],
+)  # fmt: skip
+def test_bad_urls_are_one_line_errors(url: str) -> None:
+    with pytest.raises(MarkerDataError, match=r"^--source: .* is not a NatNet address.*; write natnet://HOST\[:COMMAND_PORT\]"):
+        parse_natnet_url(url)
+
+
+def test_url_defaults_and_options() -> None:
+    assert parse_natnet_url("natnet://127.0.0.1") == ("127.0.0.1", 1510, 1511)
+    assert parse_natnet_url("natnet://motive.local:1610?data=1611").url == "natnet://motive.local:1610?data=1611"
+    with pytest.raises(MarkerDataError, match="^--stream: "):
+        parse_natnet_url("natnet://", "--stream")
+
+
+def test_a_missing_natnet_package_is_a_one_line_error(monkeypatch) -> None:
+    monkeypatch.setitem(sys.modules, "natnet", None)  # import natnet -> ImportError
+    with pytest.raises(MarkerDataError) as error:
+        NatNetSource("natnet://127.0.0.1", ["a"])
+    assert str(error.value) == "--source natnet://127.0.0.1: needs the natnet package; pip install 'artic-est[live]'"
