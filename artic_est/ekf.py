@@ -68,18 +68,15 @@ class Estimate(NamedTuple):
 class History:
     """What the RTS smoother needs, one entry per update step (lists of arrays).
 
-    Each entry k: time, dt from the previous entry [s], the predicted mean (q, v, a) and covariance
-    before the update, the filtered mean and covariance after it, and whether the track restarted.
-    `jerk_psd` (nv,) is the motion model the filter ran with (the smoother uses the same).
+    Each entry k: time, dt from the previous entry [s], the filtered mean (q, [v | a]) and
+    covariance after the update, and whether the track restarted. `jerk_psd` (nv,) is the motion
+    model the filter ran with (the smoother predicts with the same).
     """
 
     jerk_psd: Array
 
     time: list = field(default_factory=list)
     dt: list = field(default_factory=list)
-    q_pred: list = field(default_factory=list)
-    va_pred: list = field(default_factory=list)
-    cov_pred: list = field(default_factory=list)
     q_filt: list = field(default_factory=list)
     va_filt: list = field(default_factory=list)
     cov_filt: list = field(default_factory=list)
@@ -205,8 +202,6 @@ class JerkEKF:
             return self._restart(t, frame)
         record = self.history is not None
         dt = self._predict_to(t)
-        if record:  # the smoother needs the prediction as it was before the update
-            prior = (self.q.copy(), self.va.copy(), self.cov.copy())
         used, gated, q_std, n_used, n_gated, nis, logdet = self._measure(t, frame)
         self._q_std = q_std
         if n_used:
@@ -220,7 +215,7 @@ class JerkEKF:
         elif n_used:
             persistent_gating(self._gated_since, used, gated, t)
         if record:
-            self._record(t, dt, *prior, restart=False)
+            self._record(t, dt, restart=False)
         return self._estimate(t, q_std, used, gated, nis, n_used, len(self._coupling) if n_used else 0)
 
     def warm_up(self) -> None:
@@ -349,7 +344,7 @@ class JerkEKF:
         self._q_std = np.sqrt(np.diag(self.cov)[: self.nv])
         if self.history is not None:
             dt = 0.0 if not self.history.time else t - self.history.time[-1]
-            self._record(t, dt, self.q.copy(), self.va.copy(), self.cov.copy(), restart=True)
+            self._record(t, dt, restart=True)
         return self._estimate(t, self._q_std.copy(), visible, np.zeros_like(visible), reacquired=True)
 
     def _initial_covariance(self, q: Array, visible: npt.NDArray[np.bool_]) -> Array:
@@ -371,14 +366,11 @@ class JerkEKF:
         nv = self.nv
         return Estimate(t, self.q, self.va[:nv].copy(), self.va[nv:].copy(), q_std, nis, 3 * n_used + n_coupled, used, gated, reacquired)
 
-    def _record(self, t: float, dt: float, q_pred, va_pred, cov_pred, restart: bool) -> None:
+    def _record(self, t: float, dt: float, restart: bool) -> None:
         h = self.history
         assert h is not None  # recorded only with a history
         h.time.append(t)
         h.dt.append(dt)
-        h.q_pred.append(q_pred)
-        h.va_pred.append(va_pred)
-        h.cov_pred.append(cov_pred)
         h.q_filt.append(self.q.copy())
         h.va_filt.append(self.va.copy())
         h.cov_filt.append(self.cov.copy())

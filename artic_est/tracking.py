@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import time as wallclock
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
@@ -14,7 +15,7 @@ from .errors import TrackingError
 from .kernels import predict_state
 from .model import MarkerModel
 from .refine import ParameterEKF, refine_parameters
-from .smoother import Smoothed, rts_smooth
+from .smoother import Smoothed, fall_back_to_filter, rts_smooth, segment_bounds
 from .sources.base import MarkerData
 
 Array = npt.NDArray[np.float64]
@@ -271,7 +272,11 @@ def track_recording(
     if not smooth:
         return filtered, None
     assert ekf.history is not None  # record=smooth
-    return filtered, smoothed_track(model, rts_smooth(model, ekf.history), filtered, output_hz)
+    smoothed = fall_back_to_filter(model, rts_smooth(model, ekf.history), ekf.history, data.times, data.markers)
+    if smoothed.kept_filtered:
+        print(f"warning: smoothing: {smoothed.kept_filtered} of {len(segment_bounds(ekf.history))} track segments kept as filtered "
+              "(smoothed, they fitted the markers worse than the filter)", file=sys.stderr)
+    return filtered, smoothed_track(model, smoothed, filtered, output_hz)
 
 
 def with_jerk_scale(model: MarkerModel, scale: float) -> MarkerModel:

@@ -360,6 +360,6 @@ def test_rts_step_kernel_equals_the_textbook_smoother_step():
     cov_s_next = cov_p * 0.5
     delta = rng.normal(size=3 * nv) * 1e-2
     gain = cov_f @ f.T @ np.linalg.inv(cov_p)
-    correction, cov_s = rts_step(cov_f, cov_p, cov_s_next, delta, dt, psd)
+    correction, cov_s = rts_step(cov_f, cov_s_next, delta, dt, psd)  # P_p = F P_f F' + Q, the model's own
     assert_close(correction, gain @ delta, atol=1e-12)
     assert_close(cov_s, cov_f + gain @ (cov_s_next - cov_p) @ gain.T, atol=1e-12)

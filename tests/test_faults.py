@@ -1,0 +1,146 @@
+"""Fault injection: what the filter and the smoother survive (gaps, limits, outliers, swaps, fast motion, a real recording).
+
+What the readers and the CLI refuse up front is tested beside them (test_sources_files, test_track_cli,
+test_c3d_long, test_udp, test_sequence); the README's "What it refuses, and what it survives" lists every case.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from artic_est.calibration import calibrate
+from artic_est.ekf import JerkEKF
+from artic_est.model import MarkerModel
+from artic_est.smoother import fall_back_to_filter, rts_smooth
+from artic_est.sources.base import MarkerData
+from artic_est.sources.files import read_markers
+from artic_est.sources.sim import simulate
+from artic_est.tracking import filter_recording, track_recording, tracking_errors
+
+from conftest import INDEX_FINGER, ROOT
+
+RATE = 480.0
+GAP = (2.0, 2.4)  # a total gap [s]
+REAL = ROOT.parent / "shared" / "data" / "real" / "qualisys_glove_grasp.tsv"
+GLOVE = ROOT / "plugins" / "hand" / "glove.yaml"
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+def with_total_gap(data: MarkerData, start: float, end: float) -> MarkerData:
+    markers = data.markers.copy()
+    markers[(data.times >= start) & (data.times < end)] = np.nan
+    return MarkerData(data.times, markers, data.labels, data.rate)
+
+
+def rmse(model: MarkerModel, track, truth, phase) -> np.ndarray:
+    """Per-coordinate RMSE of the track's rows whose time is in phase(t)."""
+    rows = phase(track.time)
+    return np.sqrt(np.mean(tracking_errors(model, track, truth.time, truth.q)[rows] ** 2, axis=0))
+
+
+def outside_limits(model: MarkerModel, q: np.ndarray) -> float:
+    """How far [rad] the configurations (T, nq) pass a joint limit at most (negative: inside)."""
+    bounded = np.isfinite(model.lower) & np.isfinite(model.upper)
+    return float(np.max(np.maximum(q[:, bounded] - model.upper[bounded], model.lower[bounded] - q[:, bounded])))
+
+
+def in_gap(t: np.ndarray) -> np.ndarray:
+    return (t >= GAP[0]) & (t < GAP[1] + 0.5)  # the gap and the re-acquisition after it
+
+
+def out_of_gap(t: np.ndarray) -> np.ndarray:
+    return ~in_gap(t)
+
+
+def everywhere(t: np.ndarray) -> np.ndarray:
+    return np.ones(len(t), bool)
+
+
+CASES = {  # simulate() settings per phase of the issue
+    "nominal": {"occlusion": 0.1},
+    "occlusion and a total gap": {"occlusion": 0.5},
+    "outliers and swaps": {"occlusion": 0.1, "outliers": 0.01, "swaps": 1.0},
+    "fast": {"occlusion": 0.1, "speed": 3.0},
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_smoother_is_never_worse_than_the_filter_nor_outside_the_limits(finger: MarkerModel, case: str) -> None:
+    """Per joint and per phase (seed 0 of the total-gap case went 19° past the MCP limit before the fix)."""
+    data, truth = simulate(finger, seconds=5.0, rate=RATE, noise=0.003, seed=0, **CASES[case])
+    phases = [everywhere]
+    if case == "occlusion and a total gap":
+        data = with_total_gap(data, *GAP)
+        phases = [in_gap, out_of_gap]
+    filtered, smoothed = track_recording(finger, data, smooth=True)
+    assert smoothed is not None
+    assert outside_limits(finger, smoothed.q) <= 1e-12
+    for phase in phases:
+        worse = rmse(finger, smoothed, truth, phase) / rmse(finger, filtered, truth, phase)
+        assert np.all(worse <= 1.0), (phase.__name__, worse)
+
+
+def test_a_segment_the_smoother_fits_worse_is_kept_as_filtered(finger: MarkerModel) -> None:
+    data, _ = simulate(finger, seconds=2.0, rate=RATE, noise=0.003, occlusion=0.1, seed=1)
+    data = with_total_gap(data, 1.0, 1.3)  # two segments: the track restarts after the gap
+    _, ekf = filter_recording(finger, data, record=True)
+    history = ekf.history
+    smoothed = rts_smooth(finger, history)
+    restart = history.restart.index(True, 1)
+    bent = smoothed.q.copy()
+    bent[restart:, finger.joint_tangent_index("pip_flex")] += 0.3  # the second segment smoothed 17° off
+    guarded = fall_back_to_filter(finger, dataclasses.replace(smoothed, q=bent), history, data.times, data.markers)
+    assert guarded.kept_filtered == 1
+    np.testing.assert_array_equal(guarded.q[restart:], np.array(history.q_filt[restart:]))
+    np.testing.assert_array_equal(guarded.q[:restart], smoothed.q[:restart])
+    assert fall_back_to_filter(finger, smoothed, history, data.times, data.markers).kept_filtered == 0
+
+
+def test_the_filter_leaves_a_joint_limit_as_soon_as_the_markers_return(finger: MarkerModel) -> None:
+    """MCP flexion swings towards its limit while only the metacarpal markers are seen (0.4 s), then stops
+    15° inside it: the blind filter runs to the limit; when the markers return it leaves it within 0.1 s."""
+    flex = finger.joint_tangent_index("mcp_flex")
+    times = np.arange(0.0, 1.6, 1 / RATE)
+    q = np.tile(0.5 * (finger.lower + finger.upper), (len(times), 1))
+    stop = finger.upper[flex] - np.radians(15.0)
+    q[:, flex] = np.minimum(0.3 + 4.0 * np.clip(times - 0.5, 0.0, None), stop)
+    frames = np.array([finger.positions(x) for x in q]) + np.random.default_rng(0).normal(0.0, 0.003, (len(times), finger.n_markers, 3))
+    hidden = (times >= 0.55) & (times < 0.95)
+    frames[np.ix_(hidden, np.arange(2, finger.n_markers))] = np.nan
+    ekf = JerkEKF(finger)
+    estimates = np.array([ekf.step(t, f).q[flex] for t, f in zip(times, frames)])
+    back = int(np.searchsorted(times, 0.95))
+    assert estimates[back - 1] >= finger.upper[flex] - np.radians(1.0)  # it did run to the limit, blind
+    recovered = np.flatnonzero(np.abs(estimates[back:] - q[back:, flex]) < np.radians(3.0))
+    assert len(recovered) and times[back + recovered[0]] - times[back] <= 0.1
+    assert np.all(np.abs(estimates[back + recovered[0] :] - q[back + recovered[0] :, flex]) < np.radians(6.0))
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.skipif(not REAL.exists(), reason="the real glove recording is in ../shared/data/real")
+def test_on_the_real_glove_the_smoother_keeps_the_hand_with_a_marker_left_out() -> None:
+    """The real Qualisys recording, markers left out in turn where the smoother used to lose the hand (63 mm median
+    on the thumb's middle marker against the filter's 8.5): the smoother predicts the hidden marker as well as the filter."""
+    glove = MarkerModel.from_yaml(GLOVE)
+    data = read_markers(REAL, names=glove.marker_names)
+    model = calibrate(glove, data.markers, frames=50, times=data.times).model
+    for name in ("thumb_middle", "little_middle"):
+        i = model.marker_names.index(name)
+        hidden = data.markers.copy()
+        hidden[:, i] = np.nan
+        filtered, smoothed = track_recording(model, MarkerData(data.times, hidden, data.labels, data.rate), smooth=True)
+        assert smoothed is not None
+        errors = []
+        for track in (filtered, smoothed):
+            rows = np.searchsorted(data.times, track.time)
+            predicted = np.array([model.positions(q)[i] for q in track.q])
+            distance = np.linalg.norm(predicted - data.markers[rows, i], axis=1)
+            errors.append(np.nanmedian(distance))
+        assert errors[1] <= 1.1 * errors[0], (name, 1000 * np.array(errors))
