@@ -45,6 +45,19 @@ ICP_ROUNDS = 8
 """Match-then-fit rounds per start pose at most."""
 MATCH_SIGMAS = 5.0
 """A point within this many marker stds of a model marker counts as matched at the start."""
+BRANCH_SAMPLES = 48
+"""Random poses tried per branch (a finger) at a start."""
+CONFIDENT_RMS_SIGMAS = 2.2
+"""A start labelling is confident when its RMS is within this many marker stds (a 3-D residual's RMS is ~1.7 σ) ..."""
+STRAYS_ALLOWED = 2
+"""... and every point but this many (stray reflections; at most a fifth of the markers) is matched."""
+START_TRIES = 5
+"""Frames tried (START_SPACING_S apart) for a confident start before the best labelling is taken."""
+START_SPACING_S = 0.05
+ROOT_PLACEMENTS = 64
+"""Root placements (point triples fitting the root's triangle) looked at most, best triangle fit first ..."""
+ROOT_CANDIDATES = 4
+"""... and the root poses searched further, those whose branches fit best first."""
 
 
 @dataclass
@@ -112,36 +125,44 @@ def _nearest_matching(predicted: Array, points: Array, radius: float) -> npt.NDA
 
 
 def _root_placements(model: MarkerModel, points: Array, tolerance: float) -> list[Array]:
-    """Root poses (7,) putting the root body's markers on points: every point triple whose distances match the root's
-    widest marker triangle to `tolerance` [m], aligned by Kabsch; those that place the most root markers kept."""
+    """Root poses (7,) putting the root body's markers on points, best first: every point triple whose distances match
+    the root's widest marker triangle to `tolerance` [m], aligned by Kabsch, ranked by the triangle's misfit; those
+    that place every root marker, at most `ROOT_PLACEMENTS`."""
     root = np.flatnonzero(model.root_markers)
-    if len(root) < 3 or len(points) < 3:
-        return []
     neutral = model.neutral()
     reference = model.positions(neutral)[root]
     d_ref = np.linalg.norm(reference[:, None] - reference[None], axis=2)
     triangles = [(a, b, c) for a in range(len(root)) for b in range(a + 1, len(root)) for c in range(b + 1, len(root))]
     a, b, c = max(triangles, key=lambda abc: min(d_ref[abc[0], abc[1]], d_ref[abc[1], abc[2]], d_ref[abc[0], abc[2]]))
     d = np.linalg.norm(points[:, None] - points[None], axis=2)
-    placements: list[tuple[int, Array]] = []
+    ranked: list[tuple[float, Array]] = []
     for i, j in zip(*np.nonzero(np.abs(d - d_ref[a, b]) < tolerance)):
         for k in np.flatnonzero((np.abs(d[j] - d_ref[b, c]) < tolerance) & (np.abs(d[i] - d_ref[a, c]) < tolerance)):
             motion = rigid_alignment(reference[[a, b, c]], points[[i, j, k]])
             placed = reference @ motion.rotation.T + motion.translation
-            on_points = int(np.count_nonzero(np.min(np.linalg.norm(placed[:, None] - points[None], axis=2), axis=1) < tolerance))
-            placements.append((on_points, pin.SE3ToXYZQUAT(motion * pin.XYZQUATToSE3(neutral[:7]))))
-    most = max((n for n, _ in placements), default=0)
-    return [pose for n, pose in placements if n == most]
+            nearest = np.min(np.linalg.norm(placed[:, None] - points[None], axis=2), axis=1)
+            if np.all(nearest < tolerance):
+                misfit = abs(d[i, j] - d_ref[a, b]) + abs(d[j, k] - d_ref[b, c]) + abs(d[i, k] - d_ref[a, c]) + float(nearest.sum())
+                ranked.append((misfit, pin.SE3ToXYZQUAT(motion * pin.XYZQUATToSE3(neutral[:7]))))
+    ranked.sort(key=lambda r: r[0])
+    return [pose for _, pose in ranked[:ROOT_PLACEMENTS]]
 
 
-def _bases(model: MarkerModel, points: Array, tolerance: float) -> list[Array]:
-    """Root poses (7,) to start from: those the root markers allow (`_root_placements`), else the neutral
-    pose turned through the cube's rotations and centred on the points; ([] for a fixed base)."""
+def _bases(model: MarkerModel, points: Array, tolerance: float, last_try: bool) -> tuple[list[Array], bool] | None:
+    """(Root poses (7,) to start from, whether the root markers placed them); ([], True) for a fixed base.
+
+    Those the root markers allow (`_root_placements`) when the root has 3 or more; else, or on the
+    last try when they are not all seen, the neutral pose turned through the cube's rotations and
+    centred on the points. None: the root's markers are not all seen in this frame (try another).
+    """
     if not model.floating:
-        return []
-    roots = _root_placements(model, points, tolerance)
-    if roots:
-        return roots
+        return [], True
+    if np.count_nonzero(model.root_markers) >= 3 and len(points) >= 3:
+        roots = _root_placements(model, points, tolerance)
+        if roots:
+            return roots, True
+        if not last_try:
+            return None
     centre, neutral = points.mean(axis=0), model.neutral()
     bases = []
     for rot in Rotation.create_group("O").as_matrix()[:ORIENTATIONS]:
@@ -151,7 +172,7 @@ def _bases(model: MarkerModel, points: Array, tolerance: float) -> list[Array]:
         posed[:7] = pin.SE3ToXYZQUAT(placement)
         posed[:3] += centre - model.positions(posed).mean(axis=0)
         bases.append(posed[:7])
-    return bases
+    return bases, False
 
 
 def _fit_labels(model: MarkerModel, points: Array, q0: Array, tight: float) -> tuple[tuple[int, float], npt.NDArray[np.int64], Array]:
@@ -171,24 +192,84 @@ def _fit_labels(model: MarkerModel, points: Array, q0: Array, tight: float) -> t
     return (int(seen.sum()), -rms), matching, q
 
 
-def search_assignment(model: MarkerModel, points: Array, last: Array | None = None, seed: int = 0) -> npt.NDArray[np.int64]:
-    """Point index per marker (M,), -1 = missing, for a frame with no prediction: IK over candidate assignments.
+def _branches(model: MarkerModel) -> list[tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
+    """The body's branches below the root: (their markers, the q indices of the joints that move them), one per
+    group of markers sharing their first moving joint (a finger: its markers and its joints)."""
+    first = 6 if model.floating else 0
+    moved = model.moved_by[:, first:]  # (M, nv - first)
+    joints = [model.pin_model.joints[model.pin_model.getJointId(name)] for name in model.joint_names]
+    groups: dict[int, list[int]] = {}
+    for i in range(model.n_markers):
+        if moved[i].any():
+            groups.setdefault(int(np.flatnonzero(moved[i])[0]), []).append(i)
+    branches = []
+    for markers in groups.values():
+        columns = set(np.flatnonzero(moved[markers].any(axis=0)) + first)
+        q_index = [k for j in joints if j.idx_v in columns for k in range(j.idx_q, j.idx_q + j.nq)]
+        branches.append((np.array(markers, dtype=np.int64), np.array(q_index, dtype=np.int64)))
+    return branches
 
-    Tried in turn until every marker is matched at the noise level: the last estimate; the neutral
-    and mid-range joint poses at every candidate root pose (`_bases`); random joint poses at the
-    two best root poses. The labelling with the most markers within `MATCH_SIGMAS` marker stds,
-    then the smallest RMS, wins.
+
+def _branch_poses(model: MarkerModel, points: Array, q0: Array, rng: np.random.Generator, radius: float) -> tuple[Array, float]:
+    """q0 with each branch's joints set to the best of `BRANCH_SAMPLES` random poses for that branch alone (its markers
+    matched to the nearest points), and the summed cost [m²] (a marker farther than radius [m] costs radius²): the
+    branches of a hand searched one by one instead of all together."""
+    q, total = q0.copy(), 0.0
+    for markers, q_index in _branches(model):
+        best, best_cost = q0[q_index], np.inf
+        for k in range(BRANCH_SAMPLES):
+            trial = q.copy()
+            trial[q_index] = model.random_configuration(rng, margin=0.05)[q_index] if k else q0[q_index]
+            predicted = model.positions(trial)[markers]
+            matching = _nearest_matching(predicted, points, radius)
+            seen = matching >= 0
+            cost = float(np.sum((predicted[seen] - points[matching[seen]]) ** 2) + radius**2 * np.count_nonzero(~seen))
+            if cost < best_cost:
+                best, best_cost = trial[q_index], cost
+        q[q_index] = best
+        total += best_cost
+    return q, total
+
+
+@dataclass(frozen=True)
+class Labelling:
+    """A labelling found without a prediction (`search_assignment`).
+
+    Attributes:
+        marker_point: Point index per marker (M,), -1 = missing.
+        matched: Markers given a point within `MATCH_SIGMAS` marker stds.
+        rms_m: RMS distance of those markers to their points at the fitted pose [m].
+        confident: The fit is at the noise level with every point but `STRAYS_ALLOWED` matched.
+    """
+
+    marker_point: npt.NDArray[np.int64]
+    matched: int
+    rms_m: float
+    confident: bool
+
+
+def search_assignment(model: MarkerModel, points: Array, last: Array | None = None, seed: int = 0, last_try: bool = True) -> Labelling:
+    """The labelling of a frame with no prediction: IK over candidate assignments.
+
+    Tried: the last estimate; at the candidate root poses (`_bases`) whose branches fit best
+    (`_branch_poses`), those branch poses and the neutral and mid-range joint poses; then, unless
+    one of these is confident (`Labelling.confident`), random joint poses at the two best root
+    poses. A labelling of every point at the noise level ends the search early. The labelling with
+    the most markers within `MATCH_SIGMAS` marker stds, then the smallest RMS, wins.
 
     Args:
         model: The marker model.
         points: The frame's points (K, 3) [m], unlabelled.
         last: The last estimate's configuration (nq,), tried first.
         seed: Seed of the random start poses.
+        last_try: False: when the root's markers are not all seen, give up at once (not confident)
+            rather than search blind, so that a later frame is tried.
     """
     if len(points) == 0:
-        return np.full(model.n_markers, -1, dtype=np.int64)
-    tight = MATCH_SIGMAS * float(np.max(model.marker_std))
-    enough = (min(model.n_markers, len(points)), -2.0 * float(np.max(model.marker_std)))
+        return Labelling(np.full(model.n_markers, -1, dtype=np.int64), 0, np.inf, False)
+    sigma = float(np.max(model.marker_std))
+    tight = MATCH_SIGMAS * sigma
+    needed = max(3, min(model.n_markers, len(points)) - min(STRAYS_ALLOWED, model.n_markers // 5))
     neutral = model.neutral()
     mid = neutral.copy()
     bounded = np.isfinite(model.lower) & np.isfinite(model.upper)
@@ -196,27 +277,38 @@ def search_assignment(model: MarkerModel, points: Array, last: Array | None = No
     rng = np.random.default_rng(seed)
     tried: list[tuple[tuple[int, float], npt.NDArray[np.int64], Array]] = []
 
-    def done() -> bool:
-        return bool(tried) and max(tried, key=lambda r: r[0])[0] >= enough
+    def confident(score: tuple[int, float]) -> bool:
+        return score[0] >= needed and -score[1] <= CONFIDENT_RMS_SIGMAS * sigma
 
-    def starts() -> Iterator[Array]:
-        if last is not None:
-            yield last
-        bases = _bases(model, points, tight) or [neutral[:7]]
-        for base in bases:
-            for joints in (neutral, mid):
-                yield np.concatenate([base, joints[7:]]) if model.floating else joints
+    found = _bases(model, points, tight, last_try)
+    if found is None and last is None:
+        return Labelling(np.full(model.n_markers, -1, dtype=np.int64), 0, np.inf, False)
+    bases, by_root = found if found is not None else ([], True)
+
+    # every candidate root pose, its branches posed one by one: the root poses whose branches fit best come first
+    posed = [_branch_poses(model, points, np.concatenate([base, mid[7:]]) if model.floating else mid, rng, 3 * tight)
+             for base in bases or [neutral[:7]]]  # fmt: skip
+    posed.sort(key=lambda r: r[1])
+
+    structured = ([last] if last is not None else []) + [
+        q for q_branches, _ in posed[: ROOT_CANDIDATES if by_root else len(posed)]
+        for q in (q_branches, *(np.concatenate([q_branches[:7], j[7:]]) if model.floating else j for j in (neutral, mid)))
+    ]  # fmt: skip
+    complete = (min(model.n_markers, len(points)), -CONFIDENT_RMS_SIGMAS * sigma)
+    for q0 in structured:  # the structured starts all tried, unless one labels every point at the noise level
+        tried.append(_fit_labels(model, points, q0, tight))
+        if tried[-1][0] >= complete:
+            break
+    if not confident(max(tried, key=lambda r: r[0])[0]):
         best_bases = sorted(tried, key=lambda r: r[0], reverse=True)[:2]
         for _ in range(RANDOM_STARTS):
             joints = model.random_configuration(rng, margin=0.1)
-            for _, _, q in best_bases if model.floating else [(None, None, joints)]:
-                yield np.concatenate([q[:7], joints[7:]]) if model.floating else joints
-
-    for q0 in starts():
-        tried.append(_fit_labels(model, points, q0, tight))
-        if done():
-            break
-    return max(tried, key=lambda r: r[0])[1]
+            for q in ([np.concatenate([b[:7], joints[7:]]) for _, _, b in best_bases] if model.floating else [joints]):
+                tried.append(_fit_labels(model, points, q, tight))
+            if max(tried, key=lambda r: r[0])[0] >= complete:
+                break
+    score, marker_point, _ = max(tried, key=lambda r: r[0])
+    return Labelling(marker_point, score[0], -score[1], confident(score))
 
 
 class LabellingFilter:
@@ -241,6 +333,7 @@ class LabellingFilter:
         self.counts = AssignmentCounts()
         self.marker_point = np.full(self.model.n_markers, -1, dtype=np.int64)
         self._costs = np.empty((self.model.n_markers, 0))
+        self._tries, self._next_search = 0, -np.inf
 
     def step(self, t: float, points: npt.ArrayLike) -> Estimate:
         """Label the frame's points and step the filter with them.
@@ -270,9 +363,7 @@ class LabellingFilter:
             if self.hint:
                 marker_point = np.where(np.isin(np.arange(m), rows), np.arange(m), -1)
             else:
-                found = search_assignment(self.model, np.ascontiguousarray(points[rows]), ekf.q if ekf.initialized else None, self.seed)
-                marker_point = np.where(found >= 0, rows[found], -1)
-                counts.searches += 1
+                marker_point = self._start(t, np.ascontiguousarray(points[rows]), rows)
             frame, n_points = frame_from(points, marker_point), len(rows)
         else:
             frame, marker_point, n_points = self._match(t, points)
@@ -284,6 +375,25 @@ class LabellingFilter:
         if self.hint:
             counts.relabelled += int(np.count_nonzero(marker_point[assigned] != np.flatnonzero(assigned)))
         return frame
+
+    def _start(self, t: float, points: Array, rows: npt.NDArray[np.int64]) -> npt.NDArray[np.int64]:
+        """Point per marker (into the frame's rows) when the track (re)starts: a confident search, or none yet.
+
+        A labelling that is not confident is not used: the frame gives the filter nothing and the
+        next search comes `START_SPACING_S` later; after `START_TRIES` tries the best one is taken.
+        """
+        none = np.full(self.model.n_markers, -1, dtype=np.int64)
+        if t < self._next_search:
+            return none
+        last = self.ekf.q if self.ekf.initialized else None
+        found = search_assignment(self.model, points, last, self.seed, last_try=self._tries + 1 >= START_TRIES)
+        self.counts.searches += 1
+        self._tries += 1
+        if not found.confident and self._tries < START_TRIES:
+            self._next_search = t + START_SPACING_S
+            return none
+        self._tries, self._next_search = 0, -np.inf
+        return np.where(found.marker_point >= 0, rows[found.marker_point], -1)
 
     def _match(self, t: float, points: Array) -> tuple[Array, npt.NDArray[np.int64], int]:
         """`match_points` by minimum-cost assignment on the Mahalanobis distance to the prediction at t, and the count of points."""

@@ -221,6 +221,11 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
     flag = parser.add_argument
     flag("--markers", metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz); without it: a simulated recording "
          "(10 s, 480 Hz, 3 mm noise, 10 %% occlusion) tracked against its truth")
+    labels = parser.add_mutually_exclusive_group()
+    labels.add_argument("--unlabelled", action="store_true", help="ignore the markers' labels: points in any order and count, "
+                        "each frame labelled by the filter (minimum-cost assignment on the predicted markers)")
+    labels.add_argument("--relabel", action="store_true", help="the labels are a hint: re-matched to the predicted markers each frame "
+                        "(label swaps and mislabels corrected)")
     flag("--allow-truncated", action="store_true",
          help="read a .trc / .tsv with fewer rows than its header announces (refused otherwise: a truncated export)")
     flag("--out", default="angles.csv", metavar="FILE", help="angles .csv or .npz, or for OpenSim .mot (degrees) or .sto "
@@ -275,10 +280,29 @@ def print_track_summary(model: MarkerModel, track, errors: np.ndarray | None) ->
         print(f"{name:<16} {rmse:8.2f} {unit:<4} {coverage:12.3f}")
 
 
+def labelled(model: MarkerModel, data, hint: bool):
+    """--unlabelled / --relabel: the recording's points labelled by a filter pass (what it did printed)."""
+    from .assignment import label_recording
+
+    data, counts = label_recording(model, data, hint=hint)
+    print(counts.summary())
+    return data
+
+
+def read_recording(args: argparse.Namespace, model: MarkerModel):
+    """The --markers file in model order: read, checked (something seen, a plausible scale), labelled when asked."""
+    from .sources.files import check_scale, check_visible, read_markers
+
+    unlabelled = getattr(args, "unlabelled", False)
+    data = read_markers(args.markers, names=None if unlabelled else model.marker_names, allow_truncated=args.allow_truncated)
+    check_visible(data, args.markers)
+    check_scale(data, model.size_m, args.markers)
+    return labelled(model, data, args.relabel) if unlabelled or args.relabel else data
+
+
 @command("track", "estimate joint angles from markers (the main job)", _track_arguments)
 def run_track(args: argparse.Namespace) -> int:
     from .io import check_angles_path, write_angles
-    from .sources.files import check_scale, check_visible, read_markers
     from .sources.sim import read_truth, simulate, truth_path
     from .tracking import check_output_rate, track_recording, tracking_errors, tune_jerk_psd
 
@@ -295,9 +319,7 @@ def run_track(args: argparse.Namespace) -> int:
         return run_track_live(args, model)
     truth = None
     if args.markers:
-        data = read_markers(args.markers, names=model.marker_names, allow_truncated=args.allow_truncated)
-        check_visible(data, args.markers)
-        check_scale(data, model.size_m, args.markers)
+        data = read_recording(args, model)
         if args.output_hz is not None:
             check_output_rate(model, float(data.times[-1] - data.times[0]), args.output_hz)  # before any work
         if os.path.isfile(truth_path(args.markers)):
@@ -306,6 +328,8 @@ def run_track(args: argparse.Namespace) -> int:
         data, truth = simulate(model, **EMBEDDED_DEMO)
         print(f"simulated {len(data)} frames of {model.config.name} ({model.n_markers} markers): "
               f"{EMBEDDED_DEMO['noise'] * 1000:g} mm noise, {EMBEDDED_DEMO['occlusion']:.0%} occlusion")
+    if not args.markers and (args.unlabelled or args.relabel):
+        data = labelled(model, data, args.relabel)
     if not args.no_tune:
         model, scale = tune_jerk_psd(model, data.head(TUNE_SECONDS))
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
@@ -347,7 +371,9 @@ class StopOnSignals:
 
 def add_stream_arguments(parser: argparse.ArgumentParser, out: argparse._MutuallyExclusiveGroup) -> None:
     """simulate --stream URL (instead of --out) and its test injections."""
-    out.add_argument("--stream", metavar="URL", help="send the frames live to udp://HOST:PORT, paced in real time, instead of --out")
+    out.add_argument("--stream", metavar="URL", help="send the frames live, paced in real time, instead of --out: to a receiver at "
+                     "udp://HOST:PORT, as an LSL outlet lsl://name=NAME, or as a simulated QTM (qtm://HOST[:PORT]) or Motive "
+                     "(natnet://HOST[:PORT]) that track --source connects to")
     flag = parser.add_argument
     flag("--format", choices=("binary", "json", "json-names"), default="binary", help="with --stream: datagram form (default binary)")
     flag("--loss", type=float, default=0.0, metavar="P", help="with --stream: probability a frame is not sent (for tests; default 0)")
@@ -356,25 +382,35 @@ def add_stream_arguments(parser: argparse.ArgumentParser, out: argparse._Mutuall
 
 
 def run_stream(args: argparse.Namespace, data) -> int:
-    """Send a simulated recording over UDP in real time until it ends or SIGINT / SIGTERM."""
+    """Send a simulated recording live in real time (udp, lsl, qtm, natnet) until it ends or SIGINT / SIGTERM."""
     import threading
 
-    from .sources.udp import stream_markers
+    from .sources.live import SOURCES, scheme, serve_recording
 
+    udp = scheme(args.stream, "--stream", SOURCES) == "udp"
+    if not udp and (args.loss or args.garbage or args.format != "binary"):
+        raise ArticError("--format, --loss and --garbage shape UDP datagrams; give --stream udp://HOST:PORT or leave them out")
     stop = threading.Event()
-    print(f"streaming {len(data)} frames at {data.rate:g} Hz to {args.stream} ({args.format})", flush=True)
+    print(f"streaming {len(data)} frames at {data.rate:g} Hz to {args.stream}" + (f" ({args.format})" if udp else ""), flush=True)
+    options = {"fmt": args.format, "loss": args.loss, "garbage": args.garbage, "seed": args.seed} if udp else {}
     with StopOnSignals(stop):
-        counts = stream_markers(args.stream, data, args.format, True, args.loss, args.garbage, seed=args.seed, stop=stop)
-    print(f"sent {counts.sent} of {counts.frames} frames in {counts.datagrams} datagrams: "
-          f"{counts.dropped} dropped, {counts.garbage} garbage")
+        said = serve_recording(args.stream, data, stop, lambda url: print(f"listening on {url}", flush=True), **options)
+    print(said)
     return 0
 
 
 def add_live_arguments(parser: argparse.ArgumentParser) -> None:
     """track's live (--source, --publish), display (--viz, --replay) and figure (--plot) flags."""
     flag = parser.add_argument
-    flag("--source", metavar="URL", help="live markers: listen on udp://HOST:PORT (one datagram per frame) instead of --markers")
-    flag("--publish", metavar="URL", help="with --source: send each estimate as a datagram to udp://HOST:PORT")
+    flag("--source", metavar="URL", help="live markers instead of --markers: udp://HOST:PORT (listen; one datagram per frame), "
+         "lsl://name=NAME or lsl://type=TYPE (an LSL stream), qtm://HOST[:PORT] (Qualisys QTM real time), natnet://HOST[:PORT] "
+         "(OptiTrack Motive, unicast); lsl, qtm and natnet need pip install 'artic-est[live]'")
+    flag("--publish", metavar="URL", help="with --source: send each estimate to udp://HOST:PORT (a datagram) or as the LSL stream "
+         "lsl://name=NAME (the angle CSV's columns as channels)")
+    flag("--resolve-timeout", type=float, default=5.0, metavar="S", help="with --source lsl://: how long to look for the stream "
+         "(default 5)")
+    flag("--lsl-order", choices=("xml", "model"), default="xml", help="with --source lsl://: 'model' takes a stream without channel "
+         "metadata as x, y, z per marker in the model's order (default: channels named in the stream's XML)")
     flag("--seconds", type=float, metavar="S", help="with --source: stop after S s (default: at Ctrl-C, SIGTERM or the idle timeout)")
     flag("--idle-timeout", type=float, default=10.0, metavar="S", help="with --source: stop when no datagram came for S s (default 10)")
     flag("--viz", action="store_true", help="draw live in MeshCat at <= 60 Hz in its own process (URL printed)")
@@ -388,11 +424,19 @@ def check_live_arguments(args: argparse.Namespace) -> None:
     from .plots import check_figure_path
 
     if args.source and args.markers:
-        raise ArticError("--source and --markers: give one, a live UDP address or a recording")
+        raise ArticError("--source and --markers: give one, a live address or a recording")
+    if args.source:
+        from .sources.live import PUBLISHERS, SOURCES, scheme
+
+        scheme(args.source, "--source", SOURCES)
+        if args.publish:
+            scheme(args.publish, "--publish", PUBLISHERS)
+    if not args.resolve_timeout > 0:
+        raise ArticError(f"--resolve-timeout: {args.resolve_timeout} is not a duration > 0 in s")
     if args.source and (args.smooth or args.output_hz):
         raise ArticError("--smooth and --output-hz work on recordings; live tracking (--source) writes one row per frame")
     if not args.source and (args.publish or args.seconds is not None):
-        raise ArticError("--publish and --seconds need --source udp://HOST:PORT")
+        raise ArticError("--publish and --seconds need --source URL (a live source)")
     if args.seconds is not None and not args.seconds > 0:
         raise ArticError(f"--seconds: {args.seconds} is not a duration > 0 in s")
     if not args.idle_timeout > 0:
@@ -441,38 +485,57 @@ class Viewers:
 
 
 def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
-    """track --source udp://...: filter datagrams until SIGINT / SIGTERM / --seconds / idle, then write."""
+    """track --source URL: filter the live frames until SIGINT / SIGTERM / --seconds / idle, then write."""
     import threading
 
     from .ekf import JerkEKF
     from .io import write_angles
-    from .sources.udp import UdpPublisher, UdpSource
+    from .sources.live import open_publisher, open_source
     from .tracking import filter_source, make_filter
 
     stop = threading.Event()
-    JerkEKF(model).warm_up()  # the compiled kernels loaded before the first datagram
+    JerkEKF(model).warm_up()  # the compiled kernels loaded before the first frame
     consider = model.param_covariance is not None and args.consider
     ekf = make_filter(model, consider=consider, refine=args.refine)
     nv = model.nv
-    with StopOnSignals(stop), UdpSource(
-        args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop
-    ) as source:
+    unlabelled = args.unlabelled
+    with StopOnSignals(stop), open_source(
+        args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop, unlabelled=unlabelled,
+        resolve_timeout=args.resolve_timeout, lsl_order=args.lsl_order,
+    ) as source:  # fmt: skip
+        kind = args.source.partition("://")[0]
         with Viewers(args, model) as viewers:
-            publisher = UdpPublisher(args.publish, model.nq, model.nv) if args.publish else None
+            publisher = open_publisher(args.publish, model, rate=source.rate) if args.publish else None
+            lsl_times = kind == "lsl" or not (args.publish or "").startswith("lsl://")  # else the sender's clock, moved to LSL's
             view = viewers.view
 
             def on_estimate(estimate, frame) -> None:
+                nonlocal lsl_times
                 if publisher is not None:
+                    if not lsl_times:
+                        from pylsl import local_clock
+
+                        publisher.time_offset, lsl_times = local_clock() - estimate.time, True  # type: ignore[attr-defined]
                     publisher.send(estimate)
                 if view is not None:
                     view.publish(estimate, frame, ekf.cov[:nv, :nv])
 
-            print(f"listening on {source.url} for {model.n_markers} markers ({', '.join(model.marker_names)})", flush=True)
+            frames = source
+            labeller = None
+            if unlabelled or args.relabel:
+                from .assignment import LabellingFilter, labelled_frames
+
+                labeller = LabellingFilter(ekf, hint=args.relabel)
+                frames = labelled_frames(labeller, source)
+            labels = "unlabelled points" if unlabelled else f"{model.n_markers} markers ({', '.join(model.marker_names)})"
+            print(f"{'listening on' if kind == 'udp' else 'connected to'} {source.url} for {labels}", flush=True)
             try:
-                track, _ = filter_source(model, source, on_estimate if publisher or view else None, ekf)
+                track, _ = filter_source(model, frames, on_estimate if publisher or view else None, ekf)
             finally:
                 published = f"; published {publisher.sent} estimates to {args.publish}" if publisher else ""
-                print(f"udp: {source.counts.summary()}{published}", flush=True)
+                print(f"{kind}: {source.counts.summary()}{published}", flush=True)
+                if labeller is not None:
+                    print(labeller.counts.summary(), flush=True)
                 if publisher is not None:
                     publisher.close()
     print_track_summary(model, track, None)
@@ -575,6 +638,11 @@ def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     flag = parser.add_argument
     flag("--markers", required=True, metavar="FILE",
          help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
+    labels = parser.add_mutually_exclusive_group()
+    labels.add_argument("--unlabelled", action="store_true", help="ignore the markers' labels: points in any order and count, "
+                        "each frame labelled by the filter (minimum-cost assignment on the predicted markers)")
+    labels.add_argument("--relabel", action="store_true", help="the labels are a hint: re-matched to the predicted markers each frame "
+                        "(label swaps and mislabels corrected)")
     flag("--allow-truncated", action="store_true",
          help="read a .trc / .tsv with fewer rows than its header announces (refused otherwise: a truncated export)")
     flag("--frames", type=_frame_count, default=None, metavar="N|all",
@@ -615,7 +683,6 @@ def calibration_progress(stage: str, done: int, total: int) -> None:
 def run_calibrate(args: argparse.Namespace) -> int:
     from .calibration import calibrate
     from .io import check_output_path, write_calibrated_yaml
-    from .sources.files import check_scale, check_visible, read_markers
 
     model = load_model(args)
     check_output_path(args.out)
@@ -623,9 +690,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
         from .plots import check_figure_path
 
         check_figure_path(args.plot)
-    data = read_markers(args.markers, names=model.marker_names, allow_truncated=args.allow_truncated)
-    check_visible(data, args.markers)
-    check_scale(data, model.size_m, args.markers)
+    data = read_recording(args, model)
     try:
         frames = args.frames
         if frames is None:
@@ -652,6 +717,69 @@ def run_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+# batch ------------------------------------------------------------------------------------------
+
+
+def _batch_arguments(parser: argparse.ArgumentParser) -> None:
+    add_model_arguments(parser, required=False)
+    trials = parser.add_mutually_exclusive_group(required=True)
+    trials.add_argument("--markers", nargs="+", metavar="GLOB", help="recordings, e.g. 'data/*.c3d' ('**' spans folders); "
+                        "each is a trial named by its file's stem")
+    trials.add_argument("--manifest", metavar="FILE", help="a CSV or YAML listing trials: trial, markers, and optionally config, "
+                        "calibrate_on (paths relative to it; see the README)")
+    flag = parser.add_argument
+    flag("--out-dir", required=True, metavar="DIR", help="folder for <trial>.csv (or --format), <trial>.calib.yaml and summary.csv")
+    flag("--format", choices=("csv", "npz", "mot", "sto"), default="csv", help="angles files' format (default csv)")
+    flag("--calibrate", action="store_true", help="calibrate each trial on its own markers first (as calibrate), then track it")
+    flag("--calibrate-on", metavar="FILE", help="calibrate once on this recording (DIR/calibration.yaml) and track every trial with it")
+    flag("--frames", type=_frame_count, default=None, metavar="N|all",
+         help="calibration frames, as calibrate's (default: all of the first 60 s)")
+    flag("--robust", nargs="?", const="huber", choices=["huber", "soft_l1", "cauchy"], default=None,
+         help="the calibration's robust loss, as calibrate's")
+    flag("--smooth", action="store_true", help="write the RTS-smoothed estimates")
+    flag("--degrees", action="store_true", help="angles and their stds in degrees (default rad)")
+    flag("--output-hz", type=float, metavar="HZ", help="one row per 1/HZ s (default: one row per marker frame)")
+    flag("--no-tune", action="store_true", help="keep the config's jerk_psd (default: tuned to each recording, as track)")
+    flag("--allow-truncated", action="store_true", help="read .trc / .tsv files with fewer rows than their header announces")
+    flag("--jobs", default="1", metavar="N|auto", help="trials at once: processes, or dask workers (default 1: in this process; "
+         "auto: one per core)")
+    flag("--backend", choices=("loky", "dask"), default="loky", help="joblib's loky processes (default) or dask.distributed")
+    flag("--scheduler", metavar="URL", help="with --backend dask: join this scheduler (tcp://HOST:PORT) instead of a local cluster")
+
+
+@command("batch", "track many recordings (a glob or a manifest), calibrated if asked, in parallel; a summary.csv of them all",
+         _batch_arguments)
+def run_batch_command(args: argparse.Namespace) -> int:
+    from .batch import Options, parse_jobs, run_batch
+    from .kernels import compiled
+    from .manifest import glob_trials, read_manifest
+    from .model import plugin_config_path
+
+    jobs = parse_jobs(args.jobs)
+    if args.output_hz is not None and not args.output_hz > 0:
+        raise ArticError(f"--output-hz: {args.output_hz} is not a positive rate in Hz; give e.g. 1000")
+    model = args.config or args.urdf or (str(plugin_config_path(args.plugin)) if args.plugin else None)
+    if args.manifest:
+        trials = read_manifest(args.manifest, model)
+    elif model is None:
+        raise ArticError("--markers: give the model too, --config, --urdf or --plugin")
+    else:
+        trials = glob_trials(args.markers, model)
+    options = Options(calibrate=args.calibrate, calibrate_on=args.calibrate_on, frames=args.frames, robust=args.robust,
+                      smooth=args.smooth, degrees=args.degrees, output_hz=args.output_hz, tune=not args.no_tune, ext=f".{args.format}",
+                      allow_truncated=args.allow_truncated, tune_seconds=TUNE_SECONDS, calibration_seconds=DEFAULT_CALIBRATION_S)
+    if not compiled():
+        print("compiling the filter's kernels with numba (first run only, about 20 s)", file=sys.stderr, flush=True)
+    results = run_batch(trials, args.out_dir, options, jobs, args.backend, args.scheduler, lambda line: print(line, flush=True))
+    failed = sum(not r.ok for r in results)
+    summary = os.path.join(args.out_dir, "summary.csv")
+    if failed:
+        print(f"error: {failed} of {len(results)} trials failed (their rows in {summary} say why)", file=sys.stderr)
+        return 1
+    print(f"{len(results)} trials ok -> {summary}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argparse parser of every sub-command."""
     parser = argparse.ArgumentParser(prog="artic-est", description=__doc__)
@@ -672,6 +800,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     if args.command in ("track", "calibrate", "simulate") and not compiled():
         print("compiling the filter's kernels with numba (first run only, about 20 s)", file=sys.stderr, flush=True)
+    previous = _terminate_by_exception()
     try:
         return COMMANDS[args.command][2](args)
     except ArticError as exc:
@@ -680,6 +809,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except Terminated:
+        print("terminated", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            import signal
+
+            signal.signal(signal.SIGTERM, previous)
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised wherever the command is (as SIGINT raises KeyboardInterrupt): outputs are left out, never partial."""
+
+
+def _terminate_by_exception():
+    """Make SIGTERM raise Terminated (from the main thread only); returns the handler it replaced, or None."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return None
+
+    def terminate(signum, frame) -> None:
+        raise Terminated
+
+    return signal.signal(signal.SIGTERM, terminate)
 
 
 if __name__ == "__main__":

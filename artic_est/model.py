@@ -461,10 +461,15 @@ class MarkerModel:
         return out
 
     @property
+    def moved_by(self) -> npt.NDArray[np.bool_]:
+        """(M, nv): True where tangent coordinate k moves marker i (a floating base's six move them all)."""
+        return np.asarray(self._support > 0)
+
+    @property
     def root_markers(self) -> npt.NDArray[np.bool_]:
         """Markers (M,) on the root body: moved by no joint (only by a floating base's pose)."""
         first = 6 if self.floating else 0
-        return np.asarray(self._support[:, first:].sum(axis=1) == 0)
+        return np.asarray(~self.moved_by[:, first:].any(axis=1))
 
     @property
     def size_m(self) -> float:

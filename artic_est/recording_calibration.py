@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import threading
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -161,7 +162,10 @@ class _Passes:
         self.times, self.markers, self.options = times, markers, options
         self.count = 0
         self.pool = None
-        if workers > 1 and "fork" in multiprocessing.get_all_start_methods():
+        # Fork only from the main thread of a process allowed children: a daemonic process (a multiprocessing pool's,
+        # a dask worker's) may not have any, and a fork from another thread copies that thread alone (_FORKED is per process).
+        forkable = threading.current_thread() is threading.main_thread() and not multiprocessing.current_process().daemon
+        if workers > 1 and forkable and "fork" in multiprocessing.get_all_start_methods():
             global _FORKED
             _FORKED = self  # what the forked workers inherit
             self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))

@@ -1,15 +1,24 @@
-"""Live tracking over UDP: latency from recvfrom returning to the estimate's datagram being sent, and
-the filter's step time with the MeshCat display (--viz) on vs off.
+"""Live tracking: latency from a frame's arrival to its estimate published, per source, and the filter's
+step time with the MeshCat display (--viz) on vs off.
 
-Latency: a sender process streams simulated frames in real time (default 480 Hz) to a UdpSource on
-loopback; for each frame the JerkEKF steps and a UdpPublisher sends the estimate; the time from the
+Latency (UDP): a sender process streams simulated frames in real time (default 480 Hz) to a UdpSource
+on loopback; for each frame the JerkEKF steps and a UdpPublisher sends the estimate; the time from the
 receive to the send is recorded (the first second, with the first-frame IK, is warm-up). Goals: median
-<= 0.3 ms, p99 <= 1 ms. Step time: the filter over a recording as fast as it goes, with no callback
-(--viz off) and with LiveView.publish as the callback (--viz on: a display process drawing at 60 Hz
-on a real MeshCat server), paced in real time with the mode alternating every second (median and
-p99 per step), and as fast as it goes (mean per frame, fastest of the repeats). Goal: on <= 1.1 x off.
+<= 0.3 ms, p99 <= 1 ms.
 
-    python benchmarks/bench_live.py [--seconds 10] [--rate 480] [--save out.json]
+Latency per source (--sources udp,lsl,qtm,natnet): the same for each live source, its sender or
+simulated device in another process (UDP datagrams, an LSL outlet, a simulated QTM, a simulated
+Motive): arrival (the source's `last_receive_s`: recvfrom returned, the LSL sample pulled, the QTM or
+NatNet packet parsed by the vendor's client) to the estimate's datagram sent; and, where the sender
+stamps frames with the machine's monotonic clock (UDP, LSL, QTM), sent to published, the wire and the
+vendor client included. LSL discovery is kept on this machine (an lsl_api.cfg of machine scope).
+
+Step time: the filter over a recording as fast as it goes, with no callback (--viz off) and with
+LiveView.publish as the callback (--viz on: a display process drawing at 60 Hz on a real MeshCat
+server), paced in real time with the mode alternating every second (median and p99 per step), and as
+fast as it goes (mean per frame, fastest of the repeats). Goal: on <= 1.1 x off.
+
+    python benchmarks/bench_live.py [--seconds 10] [--rate 480] [--sources udp,lsl,qtm,natnet] [--save out.json]
     python benchmarks/bench_live.py --compare a.json b.json
 """
 
@@ -18,8 +27,10 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import socket
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -86,6 +97,88 @@ def live_latency(model: MarkerModel, config: str, seconds: float, rate: float, v
     return result
 
 
+def _device(kind: str, config: str, seconds: float, rate: float, urls, go) -> None:
+    """The sender of one source kind, in its own process: frames stamped with time.monotonic() where the protocol allows."""
+    from artic_est.sources.udp import encode_frame, parse_udp_url
+
+    model = MarkerModel.from_yaml(config)
+    data, _ = simulate(model, seconds=seconds, rate=rate, occlusion=0.1, seed=0)
+    if kind == "udp":
+        target = parse_udp_url(urls.get(timeout=60))
+        go.wait(60)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            start = time.monotonic()
+            for k, frame in enumerate(data.markers):
+                delay = start + data.times[k] - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                sock.sendto(encode_frame(k, time.monotonic(), frame), target)
+    elif kind == "lsl":
+        from artic_est.sources.lsl import stream_lsl
+
+        urls.put("lsl://name=artic-est-bench")
+        stream_lsl("lsl://name=artic-est-bench", data, wait_s=30.0)  # stamped with the sender's local_clock (monotonic)
+    elif kind == "qtm":
+        from artic_est.sources.qtm_server import QtmServer
+
+        with QtmServer(data, clock=time.monotonic) as server:
+            urls.put(server.url)
+            server.ended.wait(seconds + 60)
+            time.sleep(0.5)
+    else:
+        from artic_est.sources.natnet_server import NatNetServer
+
+        with NatNetServer(data) as server:  # NatNet stamps the recording's time: arrival only
+            urls.put(server.url)
+            server.wait(seconds + 60)
+
+
+def source_latency(kind: str, model: MarkerModel, config: str, seconds: float, rate: float) -> dict:
+    """Arrival -> estimate sent (and sent -> estimate sent where stamped) for one live source kind."""
+    from artic_est.sources.live import open_source
+
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    publisher = UdpPublisher(f"udp://127.0.0.1:{sink.getsockname()[1]}", model.nq, model.nv)
+    context = mp.get_context("spawn")
+    urls, go = context.Queue(), context.Event()
+    device = context.Process(target=_device, args=(kind, config, seconds, rate, urls, go))
+    device.start()
+    arrival, sent_to_published, times = [], [], []
+    clock = time.perf_counter
+    stamped = kind in ("udp", "lsl", "qtm")
+    ekf = JerkEKF(model)
+    ekf.warm_up()
+    try:
+        if kind == "udp":
+            source = open_source("udp://127.0.0.1:0", model.marker_names, timeout=5.0, seconds=seconds + 60)
+            urls.put(source.url)
+            go.set()
+        else:
+            source = open_source(urls.get(timeout=120), model.marker_names, timeout=5.0, seconds=seconds + 60, resolve_timeout=60.0)
+
+        def on_estimate(estimate, frame) -> None:
+            publisher.send(estimate)
+            now = clock()
+            arrival.append(now - source.last_receive_s)
+            sent_to_published.append(now - estimate.time)  # perf_counter and the senders' monotonic clocks: CLOCK_MONOTONIC
+            times.append(now)
+
+        with source:
+            filter_source(model, source, on_estimate, ekf)
+        counts = source.counts.summary()
+    finally:
+        device.join(timeout=60)
+        publisher.close(), sink.close()
+    keep = np.asarray(times) >= (times[0] if times else 0.0) + WARM_UP_S
+    if not keep.any():
+        raise RuntimeError(f"{kind}: no estimate after the {WARM_UP_S:g} s warm-up ({counts})")
+    result = {"arrival_us": percentiles_us(np.asarray(arrival)[keep]), "counts": counts}
+    if stamped:
+        result["sent_us"] = percentiles_us(np.asarray(sent_to_published)[keep])
+    return result
+
+
 def step_time(model: MarkerModel, seconds: float, rate: float, repeats: int, view) -> dict:
     """Filter step time [µs] (step + the display's publish when on), --viz off vs on.
 
@@ -131,6 +224,8 @@ def run(args: argparse.Namespace) -> dict:
     model = MarkerModel.from_yaml(config)
     results = {"model": model.config.name, "rate_hz": args.rate, "seconds": args.seconds}
     results["latency_us"] = live_latency(model, config, args.seconds, args.rate)
+    if args.sources:
+        results["sources"] = {kind: source_latency(kind, model, config, args.seconds, args.rate) for kind in args.sources.split(",")}
     if not args.no_viz:
         with LiveView(model) as view:
             results["latency_viz_us"] = live_latency(model, config, args.seconds, args.rate, view)
@@ -145,6 +240,12 @@ def report(results: dict) -> None:
             r = results[key]
             print(f"{label:<28} median {r['median']:7.1f} µs  p95 {r['p95']:7.1f}  p99 {r['p99']:7.1f}  max {r['max']:8.1f}"
                   f"  ({r['n']} frames; lost {r['lost']}, late {r['late']})")
+    for kind, r in results.get("sources", {}).items():
+        a = r["arrival_us"]
+        line = f"{kind + ': arrival -> published':<28} median {a['median']:7.1f} µs  p99 {a['p99']:7.1f}"
+        if "sent_us" in r:
+            line += f"   sent -> published median {r['sent_us']['median']:7.1f} µs  p99 {r['sent_us']['p99']:7.1f}"
+        print(f"{line}  ({r['counts']})")
     if "step" in results:
         s = results["step"]
         off, on = s["paced_off_us"], s["paced_on_us"]
@@ -171,9 +272,14 @@ def main() -> int:
     parser.add_argument("--rate", type=float, default=480.0, help="frame rate in Hz (default 480)")
     parser.add_argument("--repeats", type=int, default=7, help="batch step-time repeats (default 7)")
     parser.add_argument("--no-viz", action="store_true", help="skip the MeshCat parts")
+    parser.add_argument("--sources", default="", help="also the latency per live source, e.g. udp,lsl,qtm,natnet (the live extra)")
     parser.add_argument("--save", metavar="FILE", help="write the results as JSON")
     parser.add_argument("--compare", nargs=2, metavar=("A", "B"), help="compare two saved results and exit")
     args = parser.parse_args()
+    if "lsl" in args.sources.split(",") and not os.environ.get("LSLAPICFG"):
+        config = Path(tempfile.mkdtemp()) / "lsl_api.cfg"  # LSL discovery on this machine only (here and in the sender)
+        config.write_text("[multicast]\nResolveScope = machine\n[lab]\nKnownPeers = {127.0.0.1}\n[log]\nlevel = -3\n")
+        os.environ["LSLAPICFG"] = str(config)
     if args.compare:
         compare(*(json.loads(Path(p).read_text()) for p in args.compare))
         return 0

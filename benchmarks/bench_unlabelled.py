@@ -84,6 +84,19 @@ def run_labeller(model, times, frames, owners, hint: bool) -> tuple[np.ndarray, 
     return np.array(qs), wrong / max(visible, 1)
 
 
+class LabelledReplay(Replay):
+    """The paper's cycle through a LabellingFilter, from the frame its start search took (it may wait for a sure one)."""
+
+    def __init__(self, labeller: LabellingFilter, times: np.ndarray, points: list[np.ndarray]) -> None:
+        self.filt, self.markers = labeller, points
+        self.period, self.k, self.t = times[1] - times[0], 0, 0.0
+        labeller.step(0.0, points[0])
+        while not labeller.ekf.initialized:
+            self.k += 1
+            self.t = self.k * self.period
+            labeller.step(self.t, points[self.k])
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=20.0)
@@ -117,7 +130,7 @@ def main() -> None:
         data, _ = simulate(model, seconds=5.0, rate=480, noise=0.003, occlusion=0.1, seed=0)
         points, _ = unlabelled_points(data.markers, STRAYS, np.random.default_rng(0))
         labelled = measure(Replay(JerkEKF(model), data.times, data.markers).cycle)
-        assigned = measure(Replay(LabellingFilter(JerkEKF(model)), data.times, points).cycle)
+        assigned = measure(LabelledReplay(LabellingFilter(JerkEKF(model)), data.times, points).cycle)
         results[f"{body}: labelled cycle"], results[f"{body}: unlabelled cycle"] = labelled, assigned
         for case, values in ratios.items():
             rate = error_rates.get(case)

@@ -73,17 +73,22 @@ def test_shuffled_points_with_strays_track_as_well_as_labels(finger: MarkerModel
     labelled = JerkEKF(finger)
     base = np.array([labelled.step(t, f).q for t, f in data])
     labeller = LabellingFilter(JerkEKF(finger))
-    qs, wrong, visible = [], 0, 0
+    qs, wrong, visible, started = [], 0, 0, None
     for t, frame in data:
         points, owner = shuffled(frame, rng, strays=2)
         qs.append(labeller.step(t, points).q)
+        if not labeller.ekf.initialized:
+            continue  # the start waits for a labelling it is sure of
+        started = t if started is None else started
         for i in range(finger.n_markers):
             if i in owner:
                 visible += 1
                 k = labeller.marker_point[i]
                 wrong += k < 0 or owner[k] != i
+    assert started is not None and started <= 0.3
     assert wrong / visible < 0.02
-    assert np.all(joint_rmse(finger, np.array(qs), truth.q) <= 1.1 * joint_rmse(finger, base, truth.q))
+    after = data.times >= started + 0.2  # both settled
+    assert np.all(joint_rmse(finger, np.array(qs)[after], truth.q[after]) <= 1.1 * joint_rmse(finger, base[after], truth.q[after]))
     counts = labeller.counts
     assert counts.frames == len(data) and counts.searches >= 1
     assert counts.unassigned >= 0.9 * 2 * len(data)  # the strays are left out
@@ -119,7 +124,8 @@ def test_the_start_search_labels_a_floating_body_in_any_pose(config, margin: flo
         q[3:7] = turn / np.linalg.norm(turn)
         frame = model.positions(q) + rng.normal(0, 0.001, (model.n_markers, 3))
         points, owner = shuffled(frame, rng, strays=1, spread_m=0.05)
-        marker_point = search_assignment(model, points, seed=trial)
+        found = search_assignment(model, points, seed=trial)
+        marker_point = found.marker_point
         seen = marker_point >= 0
         right = owner[marker_point[seen]] == np.flatnonzero(seen)
         assert np.count_nonzero(right) >= model.n_markers - 1  # a stray within the noise of a marker may take its place

@@ -144,3 +144,83 @@ def test_on_the_real_glove_the_smoother_keeps_the_hand_with_a_marker_left_out() 
             distance = np.linalg.norm(predicted - data.markers[rows, i], axis=1)
             errors.append(np.nanmedian(distance))
         assert errors[1] <= 1.1 * errors[0], (name, 1000 * np.array(errors))
+
+
+# the command line: interrupted in any phase, and inputs it refuses or warns about ---------------------------
+
+
+@pytest.fixture(scope="module")
+def long_recording(tmp_path_factory, finger: MarkerModel):
+    """Two minutes at 480 Hz (57,600 frames): tracking and smoothing it take seconds, time for a signal to land."""
+    from artic_est.sources.files import write_markers
+
+    path = tmp_path_factory.mktemp("long") / "two_minutes.npz"
+    data, _ = simulate(finger, seconds=120.0, rate=RATE, noise=0.003, occlusion=0.1, seed=2)
+    write_markers(path, data)
+    return path
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    ("command", "after_s", "sig", "code"),
+    [("track", 0.3, "SIGINT", 130), ("track", 2.0, "SIGTERM", 143), ("calibrate", 1.5, "SIGINT", 130), ("calibrate", 1.0, "SIGTERM", 143)],
+    ids=["track-SIGINT-filtering", "track-SIGTERM-later", "calibrate-SIGINT", "calibrate-SIGTERM"],
+)
+def test_a_signal_in_any_phase_exits_cleanly_and_leaves_no_file(tmp_path, long_recording, command, after_s, sig, code) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / ("angles.npz" if command == "track" else "calib.yaml")
+    argv = [sys.executable, "-m", "artic_est.cli", command, "--config", str(INDEX_FINGER), "--markers", str(long_recording),
+            "--out", str(out)]  # fmt: skip
+    argv += ["--smooth"] if command == "track" else ["--frames", "all"]
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        time.sleep(3.0 + after_s)  # start-up (imports, reading) then into the work
+        assert process.poll() is None, process.communicate()
+        process.send_signal(getattr(signal, sig))
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.communicate()
+    assert process.returncode == code, stderr
+    assert "Traceback" not in stderr
+    assert sorted(os.listdir(tmp_path)) == []  # no output, no temporary file
+
+
+def test_an_unreadable_config_is_one_line(tmp_path, capsys) -> None:
+    from artic_est.cli import main
+
+    folder = tmp_path / "model.yaml"
+    folder.mkdir()  # a folder where the file should be (root reads any file, so a mode cannot make it unreadable here)
+    assert main(["track", "--config", str(folder), "--out", str(tmp_path / "a.csv")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(folder) in err[0], err
+
+
+def test_frames_beyond_the_recording_are_taken_all_with_a_warning_naming_both(tmp_path, capsys, finger: MarkerModel) -> None:
+    from artic_est.cli import main
+    from artic_est.sources.files import write_markers
+
+    data, _ = simulate(finger, seconds=1.0, rate=120.0, noise=0.002, seed=3)
+    markers = tmp_path / "short.npz"
+    write_markers(markers, data)
+    argv = ["calibrate", "--config", str(INDEX_FINGER), "--markers", str(markers), "--frames", "5000", "--out", str(tmp_path / "c.yaml")]
+    assert main(argv) == 0
+    assert f"--frames 5000 is more than the recording's {len(data)} frames" in capsys.readouterr().err
+
+
+def test_a_file_in_cm_is_told_to_say_cm(tmp_path, capsys, finger: MarkerModel) -> None:
+    from artic_est.cli import main
+    from artic_est.sources.files import write_markers
+
+    data, _ = simulate(finger, seconds=0.5, rate=120.0, seed=4)
+    markers = tmp_path / "in_cm.csv"
+    write_markers(markers, MarkerData(data.times, data.markers * 100.0, data.labels, data.rate))  # cm values, no units line
+    assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(tmp_path / "a.csv")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "probably in cm" in err and "# units: cm" in err, err

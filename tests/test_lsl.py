@@ -470,3 +470,47 @@ def test_publisher_sends_the_angle_csv_columns_at_the_frame_time(pylsl, path) ->
 def test_publisher_url_needs_a_name(finger: MarkerModel) -> None:
     with pytest.raises(MarkerDataError, match="write lsl://name=NAME"):
         LslPublisher("lsl://type=Angles", finger)
+
+
+@pytest.mark.timeout(60)
+def test_track_command_from_an_lsl_stream_publishes_its_estimates_to_lsl(pylsl, tmp_path, finger: MarkerModel, capsys) -> None:
+    """`artic-est track --source lsl://name=IN --publish lsl://name=OUT`: every frame tracked, the estimates on OUT
+    at the frames' LSL times, equal to the rows of the angle CSV."""
+    from artic_est.cli import main
+    from artic_est.sources.lsl import _resolve
+
+    data, _ = simulate(finger, seconds=3.0, rate=240, noise=0.002, seed=11)
+    name_in, name_out = fresh_name(), fresh_name()
+    received: list[tuple[float, list[float]]] = []
+
+    def listen() -> None:
+        found = _resolve(pylsl, "name", name_out, 20.0, threading.Event())  # resolve_byprop may overrun by 5 s
+        inlet = pylsl.StreamInlet(found[0])
+        inlet.open_stream(5.0)
+        while True:
+            values, stamp = inlet.pull_sample(timeout=2.0)
+            if values is None:
+                return
+            received.append((stamp, values))
+
+    sender = threading.Thread(target=stream_lsl, args=(f"lsl://name={name_in}", data), kwargs={"wait_s": 10.0})
+    listener = threading.Thread(target=listen)
+    sender.start()
+    listener.start()
+    out = tmp_path / "angles.npz"
+    code = main(["track", "--config", str(INDEX_FINGER), "--source", f"lsl://name={name_in}", "--publish", f"lsl://name={name_out}",
+                 "--idle-timeout", "1.5", "--out", str(out)])  # fmt: skip
+    sender.join(10)
+    listener.join(10)
+    assert code == 0
+    lines = capsys.readouterr().out
+    assert f"lsl: received {len(data)}, late 0, malformed 0; published {len(data)} estimates" in lines
+    with np.load(out) as table:
+        times, joints = table["time"], np.column_stack([table[j] for j in finger.joint_names])
+    assert len(times) == len(data)
+    assert len(received) > len(data) // 5  # the listener joins while the first estimates go out (resolving takes ~1 s here)
+    for stamp, values in received:
+        k = int(np.argmin(np.abs(times - stamp)))
+        assert abs(times[k] - stamp) < 1e-6
+        channel = estimate_channel_names(finger)
+        assert_close([values[channel.index(j)] for j in finger.joint_names], joints[k], atol=1e-12)
