@@ -8,9 +8,10 @@ strays      the same with 2 stray points per frame (uniform within 2 cm of the m
 swaps       label swaps (3 per second, 20-200 ms each): the plain filter on the swapped labels, and
             `--relabel` (labels a hint, re-matched each frame).
 
-Accuracy: joint RMSE against the truth per case, its ratio to the labelled run (goal ≤ 1.1), and the
-assignment error rate (visible markers given a wrong point or none, and stray points given a marker,
-over visible markers). Speed: the paper's 480 Hz cycle (two 1 kHz predictions + one update) with the
+Accuracy: joint RMSE against the truth per case, its ratio to the labelled run (goal ≤ 1.1) over the
+frames from 0.2 s after the unlabelled start (which waits for a labelling it is sure of; its time is
+reported), and the assignment error rate once started (visible markers given a wrong point or none,
+and stray points given a marker, over visible markers). Speed: the paper's 480 Hz cycle (two 1 kHz predictions + one update) with the
 labelling, median µs against the labelled cycle measured in the same run (goals: finger ≤ 40 µs, hand
 ≤ 250 µs).
 
@@ -56,9 +57,12 @@ def swapped_owners(n_frames: int, n_markers: int, swaps: np.ndarray) -> np.ndarr
     return owner
 
 
-def rmse_deg(model, qs: np.ndarray, truth) -> np.ndarray:
-    """Joint RMSE (n joints,) [deg] of configurations qs (T, nq) against the truth."""
-    errors = np.array([model.difference(t, q) for t, q in zip(truth.q, qs)])
+SETTLE_S = 0.2  # after the later start of the two compared runs
+
+
+def rmse_deg(model, qs: np.ndarray, truth, first: int = 0) -> np.ndarray:
+    """Joint RMSE (n joints,) [deg] of configurations qs (T, nq) against the truth, from frame `first` on."""
+    errors = np.array([model.difference(t, q) for t, q in zip(truth.q[first:], qs[first:])])
     index = [model.joint_tangent_index(name) for name in model.joint_names]
     return np.degrees(np.sqrt(np.mean(errors[:, index] ** 2, axis=0)))
 
@@ -68,12 +72,15 @@ def run_labelled(model, times, frames) -> np.ndarray:
     return np.array([ekf.step(t, f).q for t, f in zip(times, frames)])
 
 
-def run_labeller(model, times, frames, owners, hint: bool) -> tuple[np.ndarray, float]:
-    """Configurations (T, nq) and the assignment error rate of a LabellingFilter pass."""
+def run_labeller(model, times, frames, owners, hint: bool) -> tuple[np.ndarray, float, int]:
+    """Configurations (T, nq), the assignment error rate once started, and the first frame compared (start + SETTLE_S)."""
     labeller = LabellingFilter(JerkEKF(model), hint=hint)
-    qs, wrong, visible = [], 0, 0
-    for t, f, owner in zip(times, frames, owners):
+    qs, wrong, visible, start = [], 0, 0, None
+    for k, (t, f, owner) in enumerate(zip(times, frames, owners)):
         qs.append(labeller.step(t, f).q)
+        if not labeller.ekf.initialized:
+            continue  # the start waits for a labelling it is sure of
+        start = k if start is None else start
         given = labeller.marker_point
         if hint:  # a labelled frame: a missing marker's row is no point
             owner = np.where(np.isnan(f[:, 0]), -1, owner)
@@ -81,7 +88,8 @@ def run_labeller(model, times, frames, owners, hint: bool) -> tuple[np.ndarray, 
         truly[owner[owner >= 0]] = np.flatnonzero(owner >= 0)
         visible += int(np.count_nonzero(truly >= 0))
         wrong += int(np.count_nonzero((given != truly) & ((truly >= 0) | (given >= 0))))
-    return np.array(qs), wrong / max(visible, 1)
+    first = int(np.searchsorted(times, times[start or 0] + SETTLE_S))
+    return np.array(qs), wrong / max(visible, 1), first
 
 
 class LabelledReplay(Replay):
@@ -109,22 +117,24 @@ def main() -> None:
     for body, model in (("index finger", scenes.index_finger()), ("hand plugin", scenes.hand())):
         ratios: dict[str, list[float]] = {"shuffled": [], "strays": [], "swaps, plain": [], "swaps, relabel": []}
         error_rates: dict[str, list[float]] = {"shuffled": [], "strays": [], "swaps, relabel": []}
+        starts: dict[str, list[float]] = {"shuffled": [], "strays": []}
         for seed in range(args.seeds):
             rng = np.random.default_rng(seed)
             data, truth = simulate(model, seconds=args.seconds, rate=480, noise=0.003, occlusion=0.1, seed=seed)
-            base = rmse_deg(model, run_labelled(model, data.times, data.markers), truth)
+            labelled = run_labelled(model, data.times, data.markers)
             for case, strays in (("shuffled", 0), ("strays", STRAYS)):
                 points, owners = unlabelled_points(data.markers, strays, rng)
-                qs, rate = run_labeller(model, data.times, points, owners, hint=False)
-                ratios[case].append(float(np.max(rmse_deg(model, qs, truth) / base)))
+                qs, rate, first = run_labeller(model, data.times, points, owners, hint=False)
+                ratios[case].append(float(np.max(rmse_deg(model, qs, truth, first) / rmse_deg(model, labelled, truth, first))))
                 error_rates[case].append(rate)
+                starts[case].append(float(data.times[first] - SETTLE_S))
             swapped, swap_truth = simulate(model, seconds=args.seconds, rate=480, noise=0.003, occlusion=0.1, swaps=SWAPS_PER_S, seed=seed)
             owner = swapped_owners(len(swapped), model.n_markers, swap_truth.swaps)
             unswapped = np.take_along_axis(swapped.markers, np.argsort(owner, axis=1)[:, :, None], axis=1)
             base_swap = rmse_deg(model, run_labelled(model, swapped.times, unswapped), swap_truth)
             plain = rmse_deg(model, run_labelled(model, swapped.times, swapped.markers), swap_truth)
             ratios["swaps, plain"].append(float(np.max(plain / base_swap)))
-            qs, rate = run_labeller(model, swapped.times, swapped.markers, owner, hint=True)
+            qs, rate, _ = run_labeller(model, swapped.times, swapped.markers, owner, hint=True)
             ratios["swaps, relabel"].append(float(np.max(rmse_deg(model, qs, swap_truth) / base_swap)))
             error_rates["swaps, relabel"].append(rate)
         data, _ = simulate(model, seconds=5.0, rate=480, noise=0.003, occlusion=0.1, seed=0)
@@ -134,10 +144,11 @@ def main() -> None:
         results[f"{body}: labelled cycle"], results[f"{body}: unlabelled cycle"] = labelled, assigned
         for case, values in ratios.items():
             rate = error_rates.get(case)
-            rows.append([body, case, f"{min(values):.2f}-{max(values):.2f}", "-" if rate is None else f"{100 * max(rate):.2f} %"])
+            start = f", started by {max(starts[case]):.2f} s" if case in starts else ""
+            rows.append([body, case, f"{min(values):.2f}-{max(values):.2f}{start}", "-" if rate is None else f"{100 * max(rate):.2f} %"])
         rows.append([body, f"cycle with {STRAYS} strays", f"{assigned.median_us:.1f} µs (labelled {labelled.median_us:.1f}, "
                      f"{assigned.median_us / labelled.median_us:.2f}×)", f"p99 {assigned.p99_us:.0f} µs"])  # fmt: skip
-        extra[body] = {"ratios": ratios, "error_rates": error_rates}
+        extra[body] = {"ratios": ratios, "error_rates": error_rates, "start_s": starts}
     print(command_line())
     print(table(["body", "case", "worst-joint RMSE / labelled (range over seeds)", "assignment errors (worst)"], rows))
     if args.save:
