@@ -5,12 +5,13 @@ The public names load on first use (PEP 562): `import artic_est` imports no Pino
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from .errors import ArticError, CalibrationError, ConfigError, MarkerDataError, TrackingError
+from .lazy import lazy_names
 
 if TYPE_CHECKING:
+    from .assignment import LabellingFilter
     from .calibration import CalibrationResult, calibrate
     from .config import ModelConfig, load_config
     from .ekf import Estimate, JerkEKF
@@ -21,6 +22,7 @@ if TYPE_CHECKING:
     from .tracking import Track, track_recording
 
 _LAZY = {  # public name -> the submodule that defines it
+    "LabellingFilter": "assignment",
     "CalibrationResult": "calibration",
     "calibrate": "calibration",
     "ModelConfig": "config",
@@ -49,6 +51,7 @@ __all__ = [
     "Estimate",
     "IKResult",
     "JerkEKF",
+    "LabellingFilter",
     "MarkerData",
     "MarkerDataError",
     "MarkerModel",
@@ -68,14 +71,4 @@ __all__ = [
 ]
 
 
-def __getattr__(name: str) -> Any:
-    """Import the submodule that defines a public name on its first use, and keep the name."""
-    if name not in _LAZY:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_names(__name__, _LAZY, globals())

@@ -54,13 +54,13 @@ class Direction:
 
 
 def frame_information(model: MarkerModel, p: Array, qs: Array, visible: npt.NDArray[np.bool_] | Array | None = None) -> Array:
-    """Fisher information on p (P, P) of frames at poses qs (N, nq), poses eliminated (couplings included).
+    """Fisher information on p (P, P) of frames at poses qs (N, nq), poses eliminated (couplings included); the model's p unchanged.
 
     Args:
         visible: Optional (N, M) mask of markers seen in each frame.
     """
-    model.set_params(p)
-    _, jq, jp = model.batch_kinematics(qs)
+    with model.parameters_at(p):
+        _, jq, jp = model.batch_kinematics(qs)
     n = len(qs)
     w = np.broadcast_to(np.repeat(1.0 / model.marker_std**2, 3), (n, 3 * model.n_markers))
     if visible is not None:

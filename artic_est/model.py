@@ -13,7 +13,9 @@ world_R_root = R_prior · exp(r)), then one length [m] per segment, then 3 offse
 
 from __future__ import annotations
 
+import contextlib
 import importlib.resources
+from collections.abc import Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -303,20 +305,34 @@ class MarkerModel:
         return self.kinematics(q)[0].copy()
 
     def h(self, p: npt.ArrayLike, q: npt.ArrayLike) -> Array:
-        """Measurement model: marker world positions (M, 3) [m] for parameters p and configuration q."""
-        self._ensure_params(p)
-        return self.positions(q)
+        """Measurement model: marker world positions (M, 3) [m] for parameters p and configuration q (the model's p unchanged)."""
+        with self.parameters_at(p):
+            return self.positions(q)
 
     def dh_dq(self, p: npt.ArrayLike, q: npt.ArrayLike) -> Array:
-        """d h / d v of shape (M, 3, nv): tangent space, LOCAL_WORLD_ALIGNED."""
-        self._ensure_params(p)
-        return self.kinematics(q)[1].copy()
+        """d h / d v of shape (M, 3, nv): tangent space, LOCAL_WORLD_ALIGNED (the model's p unchanged)."""
+        with self.parameters_at(p):
+            return self.kinematics(q)[1].copy()
 
     def dh_dp(self, p: npt.ArrayLike, q: npt.ArrayLike) -> Array:
-        """d h / d p of shape (M, 3, P) [m per unit of each parameter]."""
-        self._ensure_params(p)
-        positions, _ = self.kinematics(q)
-        return self.param_jacobian(positions)
+        """d h / d p of shape (M, 3, P) [m per unit of each parameter] (the model's p unchanged)."""
+        with self.parameters_at(p):
+            positions, _ = self.kinematics(q)
+            return self.param_jacobian(positions)
+
+    @contextlib.contextmanager
+    def parameters_at(self, p: npt.ArrayLike) -> Iterator[None]:
+        """Inside the block the model computes with parameters p (P,); after it, its own p again."""
+        p = np.asarray(p, dtype=float)
+        if p.shape == self.p.shape and np.array_equal(p, self.p):
+            yield
+            return
+        kept = self.p
+        self.set_params(p)
+        try:
+            yield
+        finally:
+            self.set_params(kept)
 
     def param_jacobian(self, positions: Array) -> Array:
         """d h / d p (M, 3, P) at the configuration of the last `kinematics` call, whose positions are given."""
@@ -367,11 +383,6 @@ class MarkerModel:
             start = prm.offsets.start + 3 * i
             out[:, i, :, start : start + 3] = marker_rot[:, i]
         return out
-
-    def _ensure_params(self, p: npt.ArrayLike) -> None:
-        p = np.asarray(p, dtype=float)
-        if p.shape != self.p.shape or not np.array_equal(p, self.p):
-            self.set_params(p)
 
     # configuration arithmetic ---------------------------------------------------------------
 

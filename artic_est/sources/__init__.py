@@ -1,8 +1,34 @@
-"""Marker sources: recordings in memory and marker files (C3D, TRC, Qualisys TSV, CSV, NPZ), simulated mocap."""
+"""Marker sources: recordings in memory and marker files (C3D, TRC, Qualisys TSV, CSV, NPZ), simulated mocap, live streams.
 
-from .base import MarkerData, MarkerSource
-from .files import check_scale, read_markers, write_markers
-from .sim import SimulatedSource, Truth, read_truth, simulate, write_truth
+The public names load on first use (PEP 562): importing a source module does not load the others.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from ..lazy import lazy_names
+
+if TYPE_CHECKING:
+    from .base import MarkerData, MarkerSource
+    from .files import check_scale, read_markers, write_markers
+    from .live import open_publisher, open_source
+    from .sim import SimulatedSource, Truth, read_truth, simulate, write_truth
+
+_LAZY = {  # public name -> the submodule that defines it
+    "MarkerData": "base",
+    "MarkerSource": "base",
+    "check_scale": "files",
+    "read_markers": "files",
+    "write_markers": "files",
+    "open_publisher": "live",
+    "open_source": "live",
+    "SimulatedSource": "sim",
+    "Truth": "sim",
+    "read_truth": "sim",
+    "simulate": "sim",
+    "write_truth": "sim",
+}
 
 __all__ = [
     "MarkerData",
@@ -10,9 +36,13 @@ __all__ = [
     "SimulatedSource",
     "Truth",
     "check_scale",
+    "open_publisher",
+    "open_source",
     "read_markers",
     "read_truth",
     "simulate",
     "write_markers",
     "write_truth",
 ]
+
+__getattr__, __dir__ = lazy_names(__name__, _LAZY, globals())
