@@ -54,6 +54,11 @@ STRAYS_ALLOWED = 2
 START_TRIES = 5
 """Frames tried (START_SPACING_S apart) for a confident start before the best labelling is taken."""
 START_SPACING_S = 0.05
+RECAPTURE_S = 0.25
+"""A marker without a point this long while points are left over has its labelling fitted again (as the labelled
+filter restarts on a marker gated this long) ..."""
+RECAPTURE_BACKOFF_S = 1.0
+"""... and after a fit that found nothing better, not again before this long (a fit costs about 1-5 ms)."""
 ROOT_PLACEMENTS = 64
 """Root placements (point triples fitting the root's triangle) looked at most, best triangle fit first ..."""
 ROOT_CANDIDATES = 4
@@ -175,9 +180,12 @@ def _bases(model: MarkerModel, points: Array, tolerance: float, last_try: bool) 
     return bases, False
 
 
-def _fit_labels(model: MarkerModel, points: Array, q0: Array, tight: float) -> tuple[tuple[int, float], npt.NDArray[np.int64], Array]:
-    """Iterative closest points over the kinematics from q0: ((markers matched within `tight` [m], -RMS [m]), matching, q)."""
-    q, matching, radius = q0, None, 0.5 * model.size_m
+def _fit_labels(
+    model: MarkerModel, points: Array, q0: Array, tight: float, radius: float | None = None
+) -> tuple[tuple[int, float], npt.NDArray[np.int64], Array]:
+    """Iterative closest points over the kinematics from q0, the matching radius halved from `radius` [m] (default half
+    the body's size) to `tight` [m]: ((markers matched within `tight`, -RMS [m]), matching, q)."""
+    q, matching, radius = q0, None, 0.5 * model.size_m if radius is None else radius
     for _ in range(ICP_ROUNDS):
         new = _nearest_matching(model.positions(q), points, max(radius, tight))
         if (matching is not None and np.array_equal(new, matching) and radius <= tight) or not np.any(new >= 0):
@@ -334,6 +342,8 @@ class LabellingFilter:
         self.marker_point = np.full(self.model.n_markers, -1, dtype=np.int64)
         self._costs = np.empty((self.model.n_markers, 0))
         self._tries, self._next_search = 0, -np.inf
+        self._missing_since = np.full(self.model.n_markers, np.inf)
+        self._next_recapture = -np.inf
 
     def step(self, t: float, points: npt.ArrayLike) -> Estimate:
         """Label the frame's points and step the filter with them.
@@ -367,6 +377,9 @@ class LabellingFilter:
             frame, n_points = frame_from(points, marker_point), len(rows)
         else:
             frame, marker_point, n_points = self._match(t, points)
+            recaptured = self._recapture(t, points, marker_point, n_points)
+            if recaptured is not None:
+                marker_point, frame = recaptured, frame_from(points, recaptured)
         self.marker_point = marker_point
         assigned = marker_point >= 0
         counts.frames += 1
@@ -394,6 +407,36 @@ class LabellingFilter:
             return none
         self._tries, self._next_search = 0, -np.inf
         return np.where(found.marker_point >= 0, rows[found.marker_point], -1)
+
+    def _recapture(self, t: float, points: Array, marker_point: npt.NDArray[np.int64], n_points: int) -> npt.NDArray[np.int64] | None:
+        """A better labelling when a marker has had no point for `RECAPTURE_S` while points were left over, else None.
+
+        The gate keeps a marker out whose point the filter no longer predicts (the track drifted
+        while it was hidden); the labelled filter would then restart on the marker's persistent
+        gating, but here the point is only left over. So the labelling is fitted again from the
+        current pose (iterative closest points over the kinematics); if it labels more markers at
+        the noise level, it is taken and the track restarts from it by IK; if not, the next try
+        waits `RECAPTURE_BACKOFF_S`.
+        """
+        n_assigned = int(np.count_nonzero(marker_point >= 0))
+        if n_assigned == len(marker_point) or n_points == n_assigned:  # every marker has a point, or no point is left over
+            self._missing_since[:] = np.inf
+            return None
+        missing = marker_point < 0
+        self._missing_since[~missing] = np.inf
+        self._missing_since[missing] = np.minimum(self._missing_since[missing], t)
+        if t < self._next_recapture or not np.any(t - self._missing_since > RECAPTURE_S):
+            return None
+        sigma = float(np.max(self.model.marker_std))
+        rows = np.flatnonzero(~np.isnan(points).any(axis=1))
+        (matched, minus_rms), found, _ = _fit_labels(self.model, np.ascontiguousarray(points[rows]), self.ekf.q, MATCH_SIGMAS * sigma)
+        self.counts.searches += 1
+        if matched > n_assigned and -minus_rms <= CONFIDENT_RMS_SIGMAS * sigma:
+            self._missing_since[:] = np.inf
+            self.ekf.lose_track()  # this frame restarts it, by IK on the new labelling
+            return np.where(found >= 0, rows[found], -1)
+        self._next_recapture = t + RECAPTURE_BACKOFF_S
+        return None
 
     def _match(self, t: float, points: Array) -> tuple[Array, npt.NDArray[np.int64], int]:
         """`match_points` by minimum-cost assignment on the Mahalanobis distance to the prediction at t, and the count of points."""

@@ -246,6 +246,10 @@ class JerkEKF:
         finally:
             self._restore_state(kept)
 
+    def lose_track(self) -> None:
+        """Make the next `step` restart the track by IK (e.g. its labels were found wrong)."""
+        self._bad_frames = self.lost_frames
+
     def restarts_at(self, t: float) -> bool:
         """True when `step(t, ...)` would (re)start the track by IK: before the first frame, or the track lost by t [s]."""
         return not self.initialized or self._lost(t)

@@ -153,3 +153,28 @@ def test_bad_frames_are_refused(finger: MarkerModel) -> None:
         labeller.step(0.01, bad)
     with pytest.raises(TrackingError, match="needs 7"):
         LabellingFilter(JerkEKF(finger), hint=True).step(0.0, frame[:5])
+
+
+REAL = ROOT.parent / "shared" / "data" / "real" / "qualisys_glove_grasp.tsv"
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.skipif(not REAL.exists(), reason="the real glove recording is in ../shared/data/real")
+def test_the_real_glove_unlabelled_with_its_8_other_points_is_labelled_as_qualisys_did() -> None:
+    """All 21 points of the real Qualisys recording, labels ignored (elbow, shoulder, back and pillow markers are
+    strays here), on the model calibrated from the labelled frames: the filter's labels agree with Qualisys's."""
+    from artic_est.calibration import calibrate
+    from artic_est.sources.files import read_markers
+    from artic_est.tracking import tune_jerk_psd
+
+    glove = MarkerModel.from_yaml(ROOT / "plugins" / "hand" / "glove.yaml")
+    raw = read_markers(REAL)
+    labelled = raw.matched(glove.marker_names)
+    model, _ = tune_jerk_psd(calibrate(glove, labelled.markers, frames=50, times=labelled.times).model, labelled.head(20.0))
+    relabelled, counts = label_recording(model, raw)
+    seen = ~np.isnan(labelled.markers[:, :, 0])
+    agree = np.all(relabelled.markers == labelled.markers, axis=2) & seen
+    wrong = ~np.isnan(relabelled.markers[:, :, 0]) & ~np.all(relabelled.markers == labelled.markers, axis=2)
+    assert agree.sum() / seen.sum() > 0.95, (agree.sum() / seen.sum(), counts.summary())
+    assert wrong.sum() / seen.sum() < 0.001
+    assert counts.searches >= 2  # the start and the markers recaptured after the gate lost them
