@@ -2,12 +2,14 @@
 
 A trial (`manifest.Trial`: from a glob or a manifest, whose format `manifest` documents) is a
 marker file tracked on a model, calibrated first when asked; it writes `DIR/<trial>.csv` (or
-.npz / .mot / .sto, by `io.write_angles`). `DIR/summary.csv` has one row per trial, in their order:
+.npz / .mot / .sto / .c3d, by `io.write_angles`). `DIR/summary.csv` has one row per trial, in their order:
 
     trial, status, frames, seconds, nis_mean, markers_used, rms_<marker>...
 
-- `status`: `ok`, or the one-line reason the trial failed (the others go on);
-- `frames`: marker frames read; `seconds`: the trial's wall time, its own calibration included;
+- `status`: `ok`, `ok (up to date)` (a re-run skipped it: the row is its log's, "Re-runs" below),
+  or the one-line reason the trial failed (the others go on);
+- `frames`: marker frames read; `seconds`: the trial's wall time, its own calibration included (a
+  skipped trial's: that of the run that made its outputs);
 - `nis_mean`: the filter's NIS per degree of freedom, sum(nis) / sum(dof) over the frames with an
   update: about 1 when the filter's noise and motion models fit the recording;
 - `markers_used`: the mean count of markers the filter used per frame;
@@ -30,27 +32,41 @@ Where the work runs: this process (`jobs=1`), `jobs` joblib loky processes, or d
 a `scheduler`, whose workers must see the same paths). Every file is written atomically: after an
 interrupt the workers are stopped, no temporary file is left, no summary is written, and the
 finished trials keep their complete files.
+
+Beside its angles each trial leaves `DIR/<trial>.log`, what `track` and `calibrate` would have
+printed for it (the reason when it failed), and with `plots` a one-page figure `DIR/<trial>.png`
+(or .pdf / .svg): `batch_report` describes both.
+
+Re-runs: a trial is skipped, its row read back from its log with the status `ok (up to date)`,
+when its last run was ok, its log records this run's settings (its files and every option that
+shapes its outputs, `ext` and `plots` aside), and its outputs are up to date: each of them (its
+angles, the calibration YAML it is tracked on and the solve's YAML that one copies, its figure when
+`plots` asks, its log) exists and is no older than any of its inputs (its markers, its model's config and
+URDF, the recording it is calibrated on), the log being the newest. Any other trial is redone, on
+the calibration already there when a trial using it vouches for it (that trial's log ok, with this
+run's settings, no older than the calibration, the calibration no older than its recording and
+model), else on a new solve. So a second run redoes nothing (and starts no workers), a markers file
+touched redoes that trial only, and a changed option redoes them all; `force` redoes everything.
 """
 
 from __future__ import annotations
 
 import contextlib
-import csv
-import math
+import json
 import os
 import re
-import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
+from typing import Any
 
-import numpy as np
-
+from .batch_report import OK, UP_TO_DATE, TrialResult, read_log, write_log, write_summary
+from .batch_trial import Solve, calibrate_one, track_one
 from .errors import ArticError
 from .manifest import Trial, check_names, load_model
 from .parallel import BACKENDS, Workers
 from .sources.base import atomic_output
 
-FORMATS = (".csv", ".npz", ".mot", ".sto")
+FORMATS = (".csv", ".npz", ".mot", ".sto", ".c3d")  # .c3d: markers, model markers and angles per frame (marker_results)
 
 
 @dataclass(frozen=True)
@@ -66,6 +82,7 @@ class Options:
         output_hz: As track's --output-hz [Hz] (None: a row per marker frame).
         tune: Scale the jerk model to each recording's first `tune_seconds` [s] (track without --no-tune).
         ext: The angles files' format, one of FORMATS.
+        plots: A figure per trial in this format (".png", ".pdf", ".svg"; `batch_report.plot_trial`), or None.
         allow_truncated: Read TRC / TSV files shorter than their header says.
         calibration_seconds: Head [s] of a longer recording a calibration uses when `frames` is None.
     """
@@ -79,33 +96,10 @@ class Options:
     output_hz: float | None = None
     tune: bool = True
     ext: str = ".csv"
+    plots: str | None = None
     allow_truncated: bool = False
     tune_seconds: float = 20.0
     calibration_seconds: float = 60.0
-
-
-@dataclass(frozen=True)
-class TrialResult:
-    """A summary row: `frames` None and the metrics NaN when the trial failed before them; `rms_m` [m] by marker name."""
-
-    trial: str
-    status: str
-    seconds: float
-    frames: int | None = None
-    nis_mean: float = math.nan
-    markers_used: float = math.nan
-    rms_m: dict[str, float] = field(default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "ok"
-
-    def line(self) -> str:
-        """The trial's progress line."""
-        if not self.ok:
-            return f"{self.trial}: failed: {self.status}"
-        return (f"{self.trial}: ok, {self.frames} frames, NIS/dof {self.nis_mean:.2f}, {self.markers_used:.1f} markers used, "
-                f"{self.seconds:.1f} s")
 
 
 def parse_jobs(text: str) -> int:
@@ -115,102 +109,6 @@ def parse_jobs(text: str) -> int:
     if not re.fullmatch(r"\d+", text) or int(text) < 1:
         raise ArticError(f"--jobs: '{text}' is not a process count; give 1 or more, or auto (one per core)")
     return int(text)
-
-
-# one trial, in a worker ---------------------------------------------------------------------------
-
-
-def _reason(error: Exception) -> str:
-    text = str(error) if isinstance(error, ArticError) else f"{type(error).__name__}: {error}"
-    return " ".join(text.split())
-
-
-def _read(path: str, model, options: Options):
-    """A recording matched to the model's markers, refused as `track` refuses it (nothing seen, implausible scale)."""
-    from .sources.files import check_scale, check_visible, read_markers
-
-    data = read_markers(path, names=model.marker_names, allow_truncated=options.allow_truncated)
-    check_visible(data, path)
-    check_scale(data, model.size_m, path)
-    return data
-
-
-@dataclass(frozen=True)
-class _Solve:
-    """A calibration to solve: the model (config or URDF), the recording, the calibrated YAML it writes."""
-
-    model: str
-    markers: str
-    out: str
-
-
-def _calibrate(job: _Solve, options: Options) -> tuple[str, float]:
-    """Solve and write one calibration: ("ok" or why not, wall time [s])."""
-    start = time.perf_counter()
-    try:
-        from .calibration import calibrate
-        from .io import write_calibrated_yaml
-
-        model = load_model(job.model)
-        data = _read(job.markers, model, options)
-        frames = options.frames
-        if frames is None:
-            frames, data = "all", data.head(options.calibration_seconds)
-        elif isinstance(frames, int) and frames > len(data):
-            frames = "all"
-        result = calibrate(model, data.markers, frames=frames, robust=options.robust, times=data.times)
-        write_calibrated_yaml(job.out, result, model.config)
-        return "ok", time.perf_counter() - start
-    except Exception as error:  # one trial's failure is its row: the batch goes on
-        return _reason(error), time.perf_counter() - start
-
-
-class _Metrics:
-    """The summary's numbers, accumulated over the filter's per-frame updates (`track_recording`'s on_estimate)."""
-
-    def __init__(self, model) -> None:
-        self.model = model.with_params(model.p)  # a twin: the filter's kinematics buffers stay its own
-        self.square = np.zeros(model.n_markers)  # sum of squared 3-D residuals [m^2] per marker
-        self.count = np.zeros(model.n_markers, dtype=np.int64)
-        self.nis, self.dof, self.used, self.frames = 0.0, 0, 0, 0
-
-    def add(self, estimate, frame: np.ndarray) -> None:
-        used = estimate.used
-        self.frames += 1
-        self.used += int(used.sum())
-        self.nis, self.dof = self.nis + float(estimate.nis), self.dof + int(estimate.dof)
-        if used.any():
-            residual = frame[used] - self.model.positions(estimate.q)[used]  # (k, 3) [m]
-            self.square[used] += np.sum(residual**2, axis=1)
-            self.count[used] += 1
-
-    def result(self, trial: str, frames: int, seconds: float) -> TrialResult:
-        rms = np.where(self.count > 0, np.sqrt(self.square / np.maximum(self.count, 1)), np.nan)
-        nis = self.nis / self.dof if self.dof else math.nan
-        used = self.used / max(self.frames, 1)
-        return TrialResult(trial, "ok", seconds, frames, nis, used, dict(zip(self.model.marker_names, rms.tolist())))
-
-
-def _track(job: tuple[Trial, str, str], options: Options) -> TrialResult:
-    """Track (trial, model file, angles file) as `artic-est track` does and write the angles."""
-    trial, model_path, out = job
-    start = time.perf_counter()
-    try:
-        from .io import write_angles
-        from .tracking import check_output_rate, track_recording, tune_jerk_psd
-
-        model = load_model(model_path)
-        data = _read(trial.markers, model, options)
-        if options.output_hz is not None:
-            check_output_rate(model, float(data.times[-1] - data.times[0]), options.output_hz)
-        if options.tune:
-            model, _ = tune_jerk_psd(model, data.head(options.tune_seconds))
-        metrics = _Metrics(model)
-        filtered, smoothed = track_recording(model, data, options.output_hz, options.smooth, on_estimate=metrics.add)
-        write_angles(out, model, smoothed if smoothed is not None else filtered, options.degrees)
-        return metrics.result(trial.name, len(data), time.perf_counter() - start)
-    except Exception as error:  # one trial's failure is its row: the batch goes on
-        return TrialResult(trial.name, _reason(error), time.perf_counter() - start)
 
 
 # an interrupt ----------------------------------------------------------------------------------
@@ -243,6 +141,12 @@ def _check(trials: Sequence[Trial], options: Options, jobs: int, backend: str, s
     """Every argument checked before any work: one line each."""
     if options.ext not in FORMATS:
         raise ArticError(f"format: '{options.ext}' is not an angles format; give one of {', '.join(FORMATS)}")
+    if options.ext == ".c3d" and options.output_hz is not None:
+        raise ArticError("--output-hz: a .c3d of results has one row per marker frame; leave --output-hz out or give another format")
+    from .plots import FORMATS as FIGURES
+
+    if options.plots is not None and options.plots not in FIGURES:
+        raise ArticError(f"plots: '{options.plots}' is not a figure format; give one of {', '.join(FIGURES)}")
     if backend not in BACKENDS:
         raise ArticError(f"--backend: '{backend}' is not a backend; give loky or dask")
     if scheduler and backend != "dask":
@@ -276,12 +180,14 @@ def run_batch(
     backend: str = "loky",
     scheduler: str | None = None,
     progress: Callable[[str], None] | None = None,
+    on_trial: Callable[[TrialResult], None] | None = None,
+    force: bool = False,
 ) -> list[TrialResult]:
     """Calibrate (as asked) and track every trial; write their files and `out_dir/summary.csv`. Returns the rows in trial order.
 
     Everything is checked first (ArticError, nothing written): names, models, folder, jobs,
-    backend, the scheduler reached. Then the calibrations run, then the trials; a trial that
-    fails is a row saying why.
+    backend, the scheduler reached. Then the trials up to date are skipped (module docstring,
+    "Re-runs"), the calibrations run, then the other trials; a trial that fails is a row saying why.
 
     Args:
         trials: What to track (`manifest.glob_trials`, `manifest.read_manifest`).
@@ -291,6 +197,8 @@ def run_batch(
         backend: "loky" or "dask".
         scheduler: With dask: a scheduler's address (tcp://HOST:PORT) to join instead of a LocalCluster.
         progress: Called with one line per finished calibration and trial.
+        on_trial: Called with each trial's row as it ends (skipped ones first), before its progress line.
+        force: Redo every trial and calibration, up to date or not.
     """
     trials = [Trial(t.name, os.path.abspath(t.markers), os.path.abspath(t.model), t.calibrate_on and os.path.abspath(t.calibrate_on))
               for t in trials]
@@ -299,44 +207,112 @@ def run_batch(
     models = {t.model: load_model(t.model) for t in trials}  # each body loads once here, before any work
     check_out_dir(out_dir)
     out = os.path.abspath(out_dir)
-    batch = _Batch(trials, options, out, progress)
-    with Workers(jobs, backend, scheduler) as workers:  # a scheduler out of reach is refused before the folder is made
-        os.makedirs(out, exist_ok=True)
-        if jobs > 1 or backend == "dask":  # compile (or load) the kernels once here, not raced by every worker
-            from .ekf import JerkEKF
+    batch = _Batch(trials, options, out, models, progress, on_trial)
+    batch.skip(force)
+    if None in batch.results:  # something to do
+        with Workers(jobs, backend, scheduler) as workers:  # a scheduler out of reach is refused before the folder is made
+            os.makedirs(out, exist_ok=True)
+            from .kernels import compiled
 
-            JerkEKF(next(iter(models.values()))).warm_up()
-        try:
-            batch.calibrate(workers)
-            batch.track(workers)
-        except BaseException:
-            workers.__exit__()  # the workers stopped first (a LocalCluster's processes ended), then what they left
-            _remove_temporaries(out, {t.name for t in trials} | {f"{t.name}.calib" for t in trials} | {"calibration", "summary"})
-            raise
+            if (jobs > 1 or backend == "dask") and not compiled():  # compiled once here, not raced by every worker (once
+                from .ekf import JerkEKF  # cached, each worker loads its own copy: loading one here would only delay them)
+
+                JerkEKF(next(iter(models.values()))).warm_up()
+            try:
+                batch.calibrate(workers)
+                batch.track(workers)
+            except BaseException:
+                workers.__exit__()  # the workers stopped first (a LocalCluster's processes ended), then what they left
+                _remove_temporaries(out, {t.name for t in trials} | {f"{t.name}.calib" for t in trials} | {"calibration", "summary"})
+                raise
     finished = [r for r in batch.results if r is not None]
     write_summary(os.path.join(out, "summary.csv"), finished, list(dict.fromkeys(n for m in models.values() for n in m.marker_names)))
     return finished
 
 
+def _mtimes(paths: Sequence[str]) -> list[int | None]:
+    def mtime(path: str) -> int | None:
+        try:
+            return os.stat(path).st_mtime_ns
+        except OSError:
+            return None
+
+    return [mtime(p) for p in paths]
+
+
+def _up_to_date(outputs: Sequence[str], inputs: Sequence[str]) -> bool:
+    """Every output exists, none is older than an input (make's rule; an input that vanished counts not), the last the newest."""
+    made, used = _mtimes(outputs), [t for t in _mtimes(inputs) if t is not None]
+    if not made or None in made:
+        return False
+    times = [t for t in made if t is not None]
+    return min(times) >= max(used, default=0) and times[-1] == max(times)
+
+
 class _Batch:
     """The calibrations the trials need (one solve per model and recording), then the trials, and their rows as they end."""
 
-    def __init__(self, trials: list[Trial], options: Options, out: str, progress: Callable[[str], None] | None) -> None:
-        self.trials, self.options, self.out, self.progress = trials, options, out, progress
+    def __init__(self, trials: list[Trial], options: Options, out: str, models: dict[str, Any],
+                 progress: Callable[[str], None] | None, on_trial: Callable[[TrialResult], None] | None) -> None:
+        self.trials, self.options, self.out, self.progress, self.on_trial = trials, options, out, progress, on_trial
+        self.model_files = {path: list(dict.fromkeys([path, os.path.abspath(model.config.urdf)])) for path, model in models.items()}
         self.results: list[TrialResult | None] = [None] * len(trials)
-        self.solves: dict[tuple[str, str], _Solve] = {}  # written where its first trial says
-        self.needs: dict[str, _Solve] = {}  # trial -> its calibration
-        self.solved: dict[str, tuple[str, float]] = {}  # calibrated YAML -> ("ok" or why not, seconds)
+        self.solves: dict[tuple[str, str], Solve] = {}  # written where its first trial says
+        self.needs: dict[str, Solve] = {}  # trial -> its calibration
+        self.solved: dict[str, tuple[str, float, tuple[str, ...]]] = {}  # calibrated YAML -> ("ok" or why not, seconds, log section)
+        self.sections: dict[str, list[str]] = {}  # trial -> its log's calibration section
         for t in trials:
             source = t.calibrate_on or options.calibrate_on or (t.markers if options.calibrate else None)
             if source is not None:
                 name = "calibration.yaml" if t.calibrate_on is None and options.calibrate_on else f"{t.name}.calib.yaml"
-                self.needs[t.name] = self.solves.setdefault((t.model, source), _Solve(t.model, source, os.path.join(out, name)))
+                self.needs[t.name] = self.solves.setdefault((t.model, source), Solve(t.model, source, os.path.join(out, name)))
+
+    def _file(self, t: Trial, ext: str) -> str:
+        return os.path.join(self.out, t.name + ext)
+
+    def _calibration(self, t: Trial, solve: Solve) -> str:
+        """The calibrated YAML trial t is tracked on: the solve's own, or `<trial>.calib.yaml` copied from another row's."""
+        return solve.out if os.path.basename(solve.out) in ("calibration.yaml", f"{t.name}.calib.yaml") else self._file(t, ".calib.yaml")
+
+    def settings(self, t: Trial) -> dict[str, Any]:
+        """What shapes trial t's outputs besides its files' contents: its log records it, a re-run compares it."""
+        solve = self.needs.get(t.name)
+        shaping = {k: v for k, v in asdict(self.options).items() if k not in ("ext", "plots")}
+        return {"markers": t.markers, "model": t.model, "calibrated_on": solve and solve.markers, **shaping}
+
+    def skip(self, force: bool) -> None:
+        """Finish the trials up to date with their logs' rows; keep the calibrations a log vouches for (module docstring)."""
+        if force:
+            return
+        good = {}  # trial -> its log, when its last run was ok with this run's settings
+        for t in self.trials:
+            record = read_log(self._file(t, ".log"), t.name)
+            if record is not None and record.result.ok and record.settings == json.loads(json.dumps(self.settings(t))):  # as read back
+                good[t.name] = record
+        current = set()
+        for t in self.trials:
+            solve = self.needs.get(t.name)
+            made = [*([solve.out, self._calibration(t, solve)] if solve else []), self._file(t, self.options.ext),
+                    *([self._file(t, self.options.plots)] if self.options.plots else []), self._file(t, ".log")]
+            used = [t.markers, *self.model_files[t.model], *([solve.markers] if solve else [])]
+            if t.name in good and _up_to_date(list(dict.fromkeys(made)), used):
+                current.add(t.name)
+        for solve in self.solves.values():
+            users = [t for t in self.trials if self.needs.get(t.name) is solve]
+            inputs = [solve.markers, *self.model_files[solve.model]]
+            fresh = [t for t in users if t.name in good and _up_to_date([solve.out, self._file(t, ".log")], inputs)]
+            if fresh:
+                self.solved[solve.out] = (OK, 0.0, good[fresh[0].name].kept())
+            else:
+                current -= {t.name for t in users}
+        for k, t in enumerate(self.trials):
+            if t.name in current:
+                self._finish(k, replace(good[t.name].result, status=UP_TO_DATE), log=False)
 
     def calibrate(self, workers: Workers) -> None:
-        order = list(self.solves.values())
-        for i, (status, seconds) in workers.map(_calibrate, order, self.options):
-            self.solved[order[i].out] = (status, seconds)
+        order = [s for s in self.solves.values() if s.out not in self.solved]
+        for i, (status, seconds, lines) in workers.map(calibrate_one, order, self.options):
+            self.solved[order[i].out] = (status, seconds, lines)
             if self.progress is not None:
                 what = f"ok -> {order[i].out}" if status == "ok" else f"failed: {status}"
                 self.progress(f"calibration on {os.path.basename(order[i].markers)}: {what} ({seconds:.1f} s)")
@@ -344,11 +320,11 @@ class _Batch:
     def track(self, workers: Workers) -> None:
         tasks, rows = [], []
         for k, t in enumerate(self.trials):
-            model = self._model(k, t)
+            model = None if self.results[k] is not None else self._model(k, t)
             if model is not None:
-                tasks.append((t, model, os.path.join(self.out, t.name + self.options.ext)))
+                tasks.append((t, model, self._file(t, self.options.ext), self.options.plots and self._file(t, self.options.plots)))
                 rows.append(k)
-        for i, result in workers.map(_track, tasks, self.options):
+        for i, result in workers.map(track_one, tasks, self.options):
             solve = self.needs.get(result.trial)
             if solve is not None and solve.markers == self.trials[rows[i]].markers:  # its own calibration: part of its time
                 result = replace(result, seconds=result.seconds + self.solved[solve.out][1])
@@ -359,34 +335,25 @@ class _Batch:
         solve = self.needs.get(t.name)
         if solve is None:
             return t.model
-        status, seconds = self.solved[solve.out]
+        status, seconds, section = self.solved[solve.out]
+        self.sections[t.name] = list(section)
         if status != "ok":
             own = solve.markers == t.markers  # its own recording: the solve's time is the trial's
             self._finish(k, TrialResult(t.name, f"calibration on {solve.markers}: {status}", seconds if own else 0.0))
             return None
-        if os.path.basename(solve.out) in ("calibration.yaml", f"{t.name}.calib.yaml"):
-            return solve.out
-        copy = os.path.join(self.out, f"{t.name}.calib.yaml")
-        with open(solve.out, encoding="utf-8") as source, atomic_output(copy) as tmp, open(tmp, "w", encoding="utf-8") as handle:
-            handle.write(source.read())
-        return copy
+        calibration = self._calibration(t, solve)
+        if calibration != solve.out:
+            with open(solve.out, encoding="utf-8") as source, atomic_output(calibration) as tmp, open(tmp, "w", encoding="utf-8") as handle:
+                handle.write(source.read())
+            self.sections[t.name].append(f"copied {solve.out} to {calibration}")
+        return calibration
 
-    def _finish(self, k: int, result: TrialResult) -> None:
+    def _finish(self, k: int, result: TrialResult, log: bool = True) -> None:
         self.results[k] = result
+        if log:
+            t = self.trials[k]
+            write_log(self._file(t, ".log"), self.settings(t), self.sections.get(t.name, []), result)
+        if self.on_trial is not None:
+            self.on_trial(result)
         if self.progress is not None:
             self.progress(f"[{sum(r is not None for r in self.results)}/{len(self.trials)}] {result.line()}")
-
-
-def write_summary(path: str | os.PathLike, results: Sequence[TrialResult], markers: Sequence[str]) -> None:
-    """summary.csv: trial, status, frames, seconds, nis_mean, markers_used, rms_<marker> [m] (blank where unknown). Atomic."""
-
-    def number(x: float | None) -> str:
-        return "" if x is None or not math.isfinite(x) else f"{x:.6g}"
-
-    with atomic_output(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as handle:
-        writer = csv.writer(handle)
-        writer.writerow(["trial", "status", "frames", "seconds", "nis_mean", "markers_used"] + [f"rms_{m}" for m in markers])
-        for r in results:
-            frames = "" if r.frames is None else r.frames
-            writer.writerow([r.trial, r.status, frames, f"{r.seconds:.3f}", number(r.nis_mean), number(r.markers_used)]
-                            + [number(r.rms_m.get(m)) for m in markers])

@@ -229,7 +229,10 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--allow-truncated", action="store_true",
          help="read a .trc / .tsv with fewer rows than its header announces (refused otherwise: a truncated export)")
     flag("--out", default="angles.csv", metavar="FILE", help="angles .csv or .npz, or for OpenSim .mot (degrees) or .sto "
-         "(degrees, with stds) (default angles.csv)")
+         "(degrees, with stds), or .c3d: the recording's markers, the model's <name>_model markers and the joint angles "
+         "(degrees, POINT:ANGLES), one row per marker frame (default angles.csv)")
+    flag("--filled", metavar="FILE", help="also write the markers gap-filled by the model (.trc .c3d .csv .npz; the smoother's "
+         "with --smooth), and beside it <stem>.filled.npz: filled (T, M) True where predicted, std (T, M, 3) [m] of the prediction")
     flag("--smooth", action="store_true", help="write the RTS-smoothed estimates (offline)")
     flag("--degrees", action="store_true", help="angles and their stds in degrees (default rad)")
     flag("--output-hz", type=float, metavar="HZ", help="one row per 1/HZ s (default: one row per marker frame)")
@@ -281,10 +284,17 @@ def print_track_summary(model: MarkerModel, track, errors: np.ndarray | None) ->
 
 
 def labelled(model: MarkerModel, data, hint: bool):
-    """--unlabelled / --relabel: the recording's points labelled by a filter pass (what it did printed)."""
-    from .assignment import label_recording
+    """--unlabelled / --relabel: the recording's points labelled by a filter pass (what it did printed).
 
-    data, counts = label_recording(model, data, hint=hint)
+    The pass runs twice: the first with the config's motion model, the second with it tuned to the
+    first's labels (a motion model too slow for the recording gates markers the labelling needs).
+    """
+    from .assignment import label_recording
+    from .tracking import tune_jerk_psd
+
+    first, _ = label_recording(model, data, hint=hint)
+    tuned, _ = tune_jerk_psd(model, first.head(TUNE_SECONDS))
+    data, counts = label_recording(tuned, data, hint=hint)
     print(counts.summary())
     return data
 
@@ -307,6 +317,13 @@ def run_track(args: argparse.Namespace) -> int:
     from .tracking import check_output_rate, track_recording, tracking_errors, tune_jerk_psd
 
     check_angles_path(args.out)  # outputs and rates refused before any work
+    per_frame = ([f"--out {args.out}"] if args.out.lower().endswith(".c3d") else []) + ([f"--filled {args.filled}"] if args.filled else [])
+    if args.filled:
+        from .marker_results import check_filled_path
+
+        check_filled_path(args.filled, keep=(args.out, args.markers))
+    if args.source and per_frame:
+        raise ArticError(f"{per_frame[0]}: holds the recording's markers; track a recording (--markers), not a live --source")
     if args.plot:
         from .plots import check_figure_path
 
@@ -330,6 +347,11 @@ def run_track(args: argparse.Namespace) -> int:
               f"{EMBEDDED_DEMO['noise'] * 1000:g} mm noise, {EMBEDDED_DEMO['occlusion']:.0%} occlusion")
     if not args.markers and (args.unlabelled or args.relabel):
         data = labelled(model, data, args.relabel)
+    if per_frame:
+        from .marker_results import check_frame_grid
+
+        for what in per_frame:
+            check_frame_grid(model, data.times, args.output_hz, what)  # one row per marker frame: before any work
     if not args.no_tune:
         model, scale = tune_jerk_psd(model, data.head(TUNE_SECONDS))
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
@@ -339,8 +361,15 @@ def run_track(args: argparse.Namespace) -> int:
     result = smoothed if smoothed is not None else filtered
     errors = None if truth is None else tracking_errors(model, result, truth.time, truth.q)
     print_track_summary(model, result, errors)
-    write_angles(args.out, model, result, args.degrees)
+    write_angles(args.out, model, result, args.degrees, data=data)
     print(f"wrote {args.out}")
+    if args.filled:
+        from .marker_results import fill_markers, filled_flags_path, write_filled
+
+        filled = fill_markers(model, result, data)
+        write_filled(args.filled, filled)
+        print(f"wrote {args.filled} ({int(filled.filled.sum())} of {filled.filled.size} marker samples filled by the model; "
+              f"flags and stds in {filled_flags_path(args.filled)})")
     finish_track(args, model, result, data, truth, viewers)
     return 0
 
@@ -717,6 +746,27 @@ def run_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
+# export -----------------------------------------------------------------------------------------
+
+
+def _export_arguments(parser: argparse.ArgumentParser) -> None:
+    add_model_arguments(parser)
+    parser.add_argument("--osim", required=True, metavar="FILE", help="OpenSim model to write (.osim): a body per moving link, "
+                        "joints and coordinates named as ours (a .mot from track drives it), the markers; calibrated values included")
+    parser.add_argument("--clamped", action="store_true", help="clamp the coordinates to the joint limits (default: ranges set, "
+                        "not clamped: OpenSim's IK is then exact, see the README)")
+
+
+@command("export", "write the model as an OpenSim model (.osim) for OpenSim's tools and our .mot files", _export_arguments)
+def run_export(args: argparse.Namespace) -> int:
+    from .osim_export import check_osim_path, write_osim
+
+    check_osim_path(args.osim)  # refused before any work
+    names = write_osim(load_model(args), args.osim, clamped=args.clamped)
+    print(f"wrote {args.osim} ({names.summary()})")
+    return 0
+
+
 # batch ------------------------------------------------------------------------------------------
 
 
@@ -728,8 +778,10 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
     trials.add_argument("--manifest", metavar="FILE", help="a CSV or YAML listing trials: trial, markers, and optionally config, "
                         "calibrate_on (paths relative to it; see the README)")
     flag = parser.add_argument
-    flag("--out-dir", required=True, metavar="DIR", help="folder for <trial>.csv (or --format), <trial>.calib.yaml and summary.csv")
-    flag("--format", choices=("csv", "npz", "mot", "sto"), default="csv", help="angles files' format (default csv)")
+    flag("--out-dir", required=True, metavar="DIR", help="folder for <trial>.csv (or --format), <trial>.log, <trial>.calib.yaml, "
+         "<trial>.png (--plots) and summary.csv")
+    flag("--format", choices=("csv", "npz", "mot", "sto", "c3d"), default="csv",
+         help="results files' format (default csv; c3d: the markers, the model's markers and the angles)")
     flag("--calibrate", action="store_true", help="calibrate each trial on its own markers first (as calibrate), then track it")
     flag("--calibrate-on", metavar="FILE", help="calibrate once on this recording (DIR/calibration.yaml) and track every trial with it")
     flag("--frames", type=_frame_count, default=None, metavar="N|all",
@@ -741,6 +793,10 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--output-hz", type=float, metavar="HZ", help="one row per 1/HZ s (default: one row per marker frame)")
     flag("--no-tune", action="store_true", help="keep the config's jerk_psd (default: tuned to each recording, as track)")
     flag("--allow-truncated", action="store_true", help="read .trc / .tsv files with fewer rows than their header announces")
+    flag("--plots", nargs="?", const="png", choices=("png", "pdf", "svg"), default=None, metavar="png|pdf|svg",
+         help="a one-page figure per trial, DIR/<trial>.png (or pdf, svg): angles with ±2σ, markers used per frame, residual per marker")
+    flag("--force", action="store_true", help="redo every trial (default: skip those whose outputs are newer than their inputs, "
+         "made with the same flags: their rows say 'ok (up to date)')")
     flag("--jobs", default="1", metavar="N|auto", help="trials at once: processes, or dask workers (default 1: in this process; "
          "auto: one per core)")
     flag("--backend", choices=("loky", "dask"), default="loky", help="joblib's loky processes (default) or dask.distributed")
@@ -751,6 +807,7 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
          _batch_arguments)
 def run_batch_command(args: argparse.Namespace) -> int:
     from .batch import Options, parse_jobs, run_batch
+    from .batch_report import UP_TO_DATE, ProgressBar
     from .kernels import compiled
     from .manifest import glob_trials, read_manifest
     from .model import plugin_config_path
@@ -767,16 +824,19 @@ def run_batch_command(args: argparse.Namespace) -> int:
         trials = glob_trials(args.markers, model)
     options = Options(calibrate=args.calibrate, calibrate_on=args.calibrate_on, frames=args.frames, robust=args.robust,
                       smooth=args.smooth, degrees=args.degrees, output_hz=args.output_hz, tune=not args.no_tune, ext=f".{args.format}",
-                      allow_truncated=args.allow_truncated, tune_seconds=TUNE_SECONDS, calibration_seconds=DEFAULT_CALIBRATION_S)
+                      allow_truncated=args.allow_truncated, tune_seconds=TUNE_SECONDS, calibration_seconds=DEFAULT_CALIBRATION_S,
+                      plots=args.plots and f".{args.plots}")
     if not compiled():
         print("compiling the filter's kernels with numba (first run only, about 20 s)", file=sys.stderr, flush=True)
-    results = run_batch(trials, args.out_dir, options, jobs, args.backend, args.scheduler, lambda line: print(line, flush=True))
+    with ProgressBar(len(trials)) as bar:  # on stderr when it is a terminal; the lines on stdout
+        results = run_batch(trials, args.out_dir, options, jobs, args.backend, args.scheduler, bar.line, bar.trial, force=args.force)
     failed = sum(not r.ok for r in results)
     summary = os.path.join(args.out_dir, "summary.csv")
     if failed:
         print(f"error: {failed} of {len(results)} trials failed (their rows in {summary} say why)", file=sys.stderr)
         return 1
-    print(f"{len(results)} trials ok -> {summary}")
+    kept = sum(r.status == UP_TO_DATE for r in results)
+    print(f"{len(results)} trials ok{f' ({kept} up to date)' if kept else ''} -> {summary}")
     return 0
 
 

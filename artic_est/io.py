@@ -1,7 +1,8 @@
 """Results out (DESIGN.md "Results out").
 
 Angles CSV / NPZ of a Track (`write_angles`): time, per tracked joint `<joint>` and `<joint>_std`,
-the floating base's pose and stds, `nis`, `markers_used`. Calibrated YAML
+the floating base's pose and stds, `nis`, `markers_used` (OpenSim's .mot / .sto: `opensim_files`; a
+C3D of results with the recording: `marker_results`). Calibrated YAML
 (`write_calibrated_yaml`): the input config schema, `urdf:` relative to the new file, every
 calibrated value as the initial value, every std the posterior std, and a `calibration:` block;
 `MarkerModel.from_yaml` (`--config`) loads it like any model. Every file is written to a temporary
@@ -22,7 +23,7 @@ import yaml
 from .config import ModelConfig, parse_config
 from .errors import ArticError, TrackingError
 from .model import MarkerModel
-from .sources.base import atomic_output
+from .sources.base import MarkerData, atomic_output
 from .tracking import Track
 
 if TYPE_CHECKING:  # the core never imports this module; only its type is named here
@@ -92,25 +93,39 @@ def write_angles_npz(path: str | os.PathLike, model: MarkerModel, track: Track, 
         )
 
 
-ANGLE_FORMATS = (".csv", ".npz", ".mot", ".sto")
+ANGLE_FORMATS = (".csv", ".npz", ".mot", ".sto", ".c3d")
 
 
 def check_angles_path(path: str | os.PathLike) -> None:
     """ArticError unless `path` is an angles file (`ANGLE_FORMATS`) that can go where it is (checked before long work)."""
     ext = os.path.splitext(str(path))[1].lower()
     if ext not in ANGLE_FORMATS:
-        raise TrackingError(f"{path}: unknown angles format '{ext}'; write .csv, .npz, .mot or .sto")
+        raise TrackingError(f"{path}: unknown angles format '{ext}'; write .csv, .npz, .c3d, .mot or .sto")
     check_output_path(path)
 
 
-def write_angles(path: str | os.PathLike, model: MarkerModel, track: Track, degrees: bool = False) -> None:
-    """Write a Track as .csv or .npz, or as OpenSim's .mot / .sto (always degrees; opensim_files), by extension."""
+def write_angles(
+    path: str | os.PathLike, model: MarkerModel, track: Track, degrees: bool = False, data: MarkerData | None = None
+) -> None:
+    """Write a Track by extension: .csv or .npz, OpenSim's .mot / .sto (always degrees; opensim_files), or a C3D of
+    results (the recording `data`'s markers, the model's markers and the angles in degrees; marker_results).
+
+    Raises:
+        TrackingError: .c3d without `data` (the recording tracked), or a track not at its frames.
+    """
     check_angles_path(path)
     ext = os.path.splitext(str(path))[1].lower()
     if ext == ".npz":
         write_angles_npz(path, model, track, degrees)
     elif ext == ".csv":
         write_angles_csv(path, model, track, degrees)
+    elif ext == ".c3d":
+        if data is None:
+            raise TrackingError(f"{path}: a .c3d of results holds the recording's markers: track a recording (--markers), "
+                                "or write .csv, .npz, .mot or .sto")
+        from .marker_results import write_results_c3d  # imports this module: loaded when asked for
+
+        write_results_c3d(path, model, track, data)
     else:  # .mot or .sto
         from .opensim_files import write_mot, write_sto  # imports this module: loaded when asked for
 
@@ -241,6 +256,8 @@ def check_output_path(path: str | os.PathLike) -> Path:
         raise ArticError(f"{target}: is a folder; give a file name such as calib.yaml")
     if not folder.is_dir():
         raise ArticError(f"{target}: folder {folder} does not exist; create it first")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ArticError(f"{target}: folder {folder} is not writable")
     return folder
 
 

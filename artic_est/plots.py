@@ -10,6 +10,8 @@
 
 Every figure is FIG_WIDTH_IN wide and ROW_HEIGHT_IN per panel row plus HEADER_IN, at DPI; the
 functions return the (width, height) in pixels they wrote. Formats by extension: .png, .pdf, .svg.
+The pieces (`new_figure`, `draw_angle`, `draw_markers_used`, `plot_units`, `save_figure`) also
+draw `batch_report.plot_trial`'s page per trial.
 """
 
 from __future__ import annotations
@@ -105,8 +107,8 @@ def read_angles(path: str | os.PathLike) -> AnglesTable:
     return AnglesTable.from_columns(dict(zip(header, table.T)), degrees, source)
 
 
-def _scales(table: AnglesTable, model: MarkerModel | None) -> tuple[Array, list[str]]:
-    """Per joint: factor from file units to plot units, and the unit's name (deg or mm)."""
+def plot_units(table: AnglesTable, model: MarkerModel | None) -> tuple[Array, list[str]]:
+    """Per joint: factor from file units to plot units (J,), and the unit's name (deg, or mm for a prismatic joint)."""
     factors: list[float] = []
     units: list[str] = []
     for name in table.joints:
@@ -128,7 +130,8 @@ def truth_joint_values(model: MarkerModel, truth, times: Array) -> Array:
     return np.array([model.joint_values(truth.q[i]) for i in index]).reshape(len(times), -1)
 
 
-def _figure(rows: int):
+def new_figure(rows: int):
+    """A matplotlib Figure (no pyplot, no display) FIG_WIDTH_IN wide, HEADER_IN + ROW_HEIGHT_IN per row high."""
     from matplotlib.figure import Figure
 
     height = HEADER_IN + ROW_HEIGHT_IN * rows
@@ -145,12 +148,29 @@ def check_figure_path(path: str | os.PathLike) -> None:
         raise ArticError(f"{path}: folder {folder} does not exist; create it first")
 
 
-def _save(figure, path: str | os.PathLike) -> tuple[int, int]:
+def save_figure(figure, path: str | os.PathLike) -> tuple[int, int]:
+    """Write the figure atomically at DPI (format by extension); returns its (width, height) in pixels."""
     check_figure_path(path)
     with atomic_output(path) as tmp:
         figure.savefig(tmp, dpi=DPI)
     width, height = figure.get_size_inches() * DPI
     return int(round(width)), int(round(height))
+
+
+def draw_angle(ax, t: Array, value: Array, std: Array, label: str, reference: Array | None = None) -> None:
+    """One joint on `ax`: the estimate over time t (K,) [s] with its ±2σ band, and the truth (dashed) when given, in plot units."""
+    ax.fill_between(t, value - 2 * std, value + 2 * std, color="C0", alpha=0.25, linewidth=0, label="±2σ")
+    ax.plot(t, value, color="C0", linewidth=1.0, label="estimate")
+    if reference is not None:
+        ax.plot(t, reference, color="k", linewidth=0.8, linestyle="--", label="truth")
+    ax.set_ylabel(label)
+    ax.grid(alpha=0.3)
+
+
+def draw_markers_used(ax, t: Array, used: Array) -> None:
+    """The markers used at each time t (K,) [s], as steps, on `ax` (a twin axis in `plot_angles`)."""
+    ax.step(t, used, where="post", color="0.5", linewidth=0.6)
+    ax.set_ylabel("markers used", color="0.4")
 
 
 def plot_angles(
@@ -174,7 +194,7 @@ def plot_angles(
     """
     if truth is not None and model is None:
         raise ArticError("--truth: give the model too (--config, --urdf or --plugin) to map the truth's configurations to joints")
-    factor, units = _scales(table, model)
+    factor, units = plot_units(table, model)
     values, std = table.values * factor, table.std * factor
     reference = None
     if truth is not None and model is not None:  # a truth without a model is refused above
@@ -187,17 +207,11 @@ def plot_angles(
         reference = raw * np.where(np.array(units) == "mm", 1000.0, np.degrees(1.0))
     n = len(table.joints)
     rows = n + 1 + (truth is not None)
-    figure = _figure(rows)
+    figure = new_figure(rows)
     axes = figure.subplots(rows, 1, sharex=True, squeeze=False)[:, 0]
     t = table.time
     for k, name in enumerate(table.joints):
-        ax = axes[k]
-        ax.fill_between(t, values[:, k] - 2 * std[:, k], values[:, k] + 2 * std[:, k], color="C0", alpha=0.25, linewidth=0, label="±2σ")
-        ax.plot(t, values[:, k], color="C0", linewidth=1.0, label="estimate")
-        if reference is not None:
-            ax.plot(t, reference[:, k], color="k", linewidth=0.8, linestyle="--", label="truth")
-        ax.set_ylabel(f"{name}\n[{units[k]}]")
-        ax.grid(alpha=0.3)
+        draw_angle(axes[k], t, values[:, k], std[:, k], f"{name}\n[{units[k]}]", None if reference is None else reference[:, k])
     axes[0].legend(loc="upper right", fontsize="small", ncol=3)
     row = n
     if reference is not None:
@@ -213,13 +227,11 @@ def plot_angles(
     ax.set_ylabel("cov. norm\n[" + ", ".join(sorted(set(units))) + "]")
     ax.grid(alpha=0.3)
     if np.isfinite(table.markers_used).any():
-        twin = ax.twinx()
-        twin.step(t, table.markers_used, where="post", color="0.5", linewidth=0.6)
-        twin.set_ylabel("markers used", color="0.4")
+        draw_markers_used(ax.twinx(), t, table.markers_used)
     axes[-1].set_xlabel("time [s]")
     figure.suptitle(title or "joint estimates")
     figure.tight_layout(rect=(0, 0, 1, 1))
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
 def plot_calibration(path: str | os.PathLike, calibrated_yaml: str | os.PathLike, title: str = "") -> tuple[int, int]:
@@ -242,7 +254,7 @@ def plot_calibration(path: str | os.PathLike, calibrated_yaml: str | os.PathLike
         panels.append(("segment lengths [mm]", lengths, 1000 * prm.values[seg], 1000 * prm.std[seg]))
     rms = (config.calibration or {}).get("rms_m")
     rows = len(panels) // 2 + len(panels) % 2 + 1 + (rms is not None)
-    figure = _figure(rows)
+    figure = new_figure(rows)
     grid = figure.add_gridspec(rows, 2)
     for i, (label, names, value, err) in enumerate(panels):
         ax = figure.add_subplot(grid[i // 2, i % 2])
@@ -271,7 +283,10 @@ def plot_calibration(path: str | os.PathLike, calibrated_yaml: str | os.PathLike
         ax.grid(axis="y", alpha=0.3)
     figure.suptitle(title or f"calibration of {config.name} (±1σ)")
     figure.tight_layout()
-    return _save(figure, path)
+    return save_figure(figure, path)
 
 
-__all__ = ["AnglesTable", "check_figure_path", "plot_angles", "plot_calibration", "read_angles", "truth_joint_values"]
+__all__ = [
+    "AnglesTable", "check_figure_path", "draw_angle", "draw_markers_used", "new_figure", "plot_angles", "plot_calibration", "plot_units",
+    "read_angles", "save_figure", "truth_joint_values",
+]

@@ -39,6 +39,14 @@ def _summary(folder: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(handle))
 
 
+def _mtimes(folder: Path) -> dict[str, int]:
+    return {p.name: p.stat().st_mtime_ns for p in folder.iterdir() if p.name != "summary.csv"}
+
+
+def _statuses(folder: Path) -> dict[str, str]:
+    return {row["trial"]: row["status"] for row in _summary(folder)}
+
+
 def _timeless(rows: list[dict[str, str]]) -> list[dict[str, str]]:
     return [{k: v for k, v in row.items() if k != "seconds"} for row in rows]
 
@@ -78,7 +86,8 @@ def test_three_trials_write_what_track_writes_and_a_plausible_summary(tmp_path, 
         reference = tmp_path / f"{name}.track.csv"
         assert main(["track", "--config", FINGER, "--markers", str(trials / f"{name}.c3d"), "--out", str(reference)]) == 0
         assert (out / f"{name}.csv").read_bytes() == reference.read_bytes()
-    assert sorted(p.name for p in out.iterdir()) == ["summary.csv", "t0.csv", "t1.csv", "t2.csv"]
+    assert sorted(p.name for p in out.iterdir()) == ["summary.csv", "t0.csv", "t0.log", "t1.csv", "t1.log", "t2.csv", "t2.log"]
+    assert "trials, " not in capsys.readouterr().err  # no progress bar: stderr is not a terminal
 
 
 def test_track_flags_and_formats_carry_over(tmp_path, trials):
@@ -113,7 +122,8 @@ def test_calibrate_on_writes_one_calibration_that_every_trial_uses(tmp_path, tri
     argv = ["--config", FINGER, "--markers", str(trials / "t*.c3d"), "--out-dir", str(out), "--calibrate", "--calibrate-on", str(static)]
     assert main(["batch", *argv, "--frames", "20"]) == 0
     assert f"calibration on static.c3d: ok -> {out / 'calibration.yaml'}" in capsys.readouterr().out
-    assert sorted(p.name for p in out.iterdir()) == ["calibration.yaml", "summary.csv", "t0.csv", "t1.csv", "t2.csv"]
+    trial_files = [f"t{k}.{ext}" for k in range(3) for ext in ("csv", "log")]
+    assert sorted(p.name for p in out.iterdir()) == ["calibration.yaml", "summary.csv", *trial_files]
     alone = tmp_path / "calib.yaml"
     assert main(["calibrate", "--config", FINGER, "--markers", str(static), "--frames", "20", "--out", str(alone)]) == 0
     _same_calibration(out / "calibration.yaml", alone)
@@ -137,6 +147,14 @@ def test_calibrate_solves_each_trial_on_its_own_and_a_failed_calibration_fails_o
     assert rows["blind"]["status"].startswith(f"calibration on {trials / 'blind.csv'}: markers: model marker(s) ['m7'] have no data")
     assert "blind: failed: calibration on" in printed
     assert not (out / "blind.csv").exists() and not (out / "blind.calib.yaml").exists()  # never tracked uncalibrated
+    log = (out / "blind.log").read_text().splitlines()  # why, in its log
+    assert log[2].startswith(f"== calibration on {trials / 'blind.csv'} ({os.path.abspath(FINGER)}) -> {out / 'blind.calib.yaml'}: failed")
+    assert log[3].startswith("error: markers: model marker(s) ['m7'] have no data")
+    assert log[-1].startswith('result: {"status": "calibration on')
+    log = (out / "t0.log").read_text()  # what calibrate, then track, would have printed
+    for line in ("parameter                   initial  calibrated", "20 frames, cost ", "rms residual [mm]: m1 ",
+                 f"wrote {out / 't0.calib.yaml'}\n== tracking {trials / 't0.c3d'} on {out / 't0.calib.yaml'}\njerk_psd x "):
+        assert line in log, (line, log)
     for name in ("t0", "t1"):
         assert rows[name]["status"] == "ok"
         alone = tmp_path / f"{name}.yaml"
@@ -306,8 +324,136 @@ def test_sigint_exits_130_and_leaves_no_partial_file(tmp_path):
     names = sorted(p.name for p in out.iterdir())
     assert "summary.csv" not in names and not [n for n in names if n.startswith(".")], names
     for name in names:  # what a finished trial wrote is whole
-        with open(out / name) as handle:
-            assert sum(1 for _ in handle) == 1.5 * 480 + 1, name
+        lines = (out / name).read_text().splitlines()
+        assert lines[-1].startswith('result: {"status": "ok"') if name.endswith(".log") else len(lines) == 1.5 * 480 + 1, name
+    finished = {name.removesuffix(".log") for name in names if name.endswith(".log")}
+    made = _mtimes(out)
+    assert main(argv[3:]) == 0  # run again: what finished is kept, the rest done
+    statuses = _statuses(out)
+    assert {name for name, status in statuses.items() if status == "ok (up to date)"} == finished and len(statuses) == 8
+    assert all(_mtimes(out)[f"{name}.{ext}"] == made[f"{name}.{ext}"] for name in finished for ext in ("csv", "log"))
+
+
+def test_plots_a_page_per_ok_trial_and_none_for_a_failed_one(tmp_path, trials, capsys):
+    import matplotlib.image
+
+    from artic_est.plots import DPI, FIG_WIDTH_IN, HEADER_IN, ROW_HEIGHT_IN
+
+    (trials / "broken.c3d").write_bytes(b"not a c3d at all")
+    out = tmp_path / "out"
+    assert main(["batch", "--config", FINGER, "--markers", str(trials / "*.c3d"), "--out-dir", str(out), "--plots"]) == 1
+    assert sorted(p.name for p in out.glob("*.png")) == ["t0.png", "t1.png", "t2.png"]
+    rows = len(MarkerModel.from_yaml(INDEX_FINGER).joint_names) + 2  # a panel per joint, markers used, residual per marker
+    for name in ("t0", "t1", "t2"):
+        path = out / f"{name}.png"
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
+        image = matplotlib.image.imread(path)
+        assert image.shape[:2] == (round((HEADER_IN + ROW_HEIGHT_IN * rows) * DPI), round(FIG_WIDTH_IN * DPI)), image.shape
+        assert image[..., :3].std() > 0.05  # something is drawn
+        assert f"wrote {path}" in (out / f"{name}.log").read_text()
+    capsys.readouterr()
+    svg = tmp_path / "svg"
+    assert main(["batch", "--config", FINGER, "--markers", str(trials / "t0.c3d"), "--out-dir", str(svg), "--plots", "svg"]) == 0
+    assert (svg / "t0.svg").read_text().startswith("<?xml") and not list(svg.glob("*.png"))
+
+
+def test_a_log_per_trial_says_what_track_would_and_why_a_trial_failed(tmp_path, trials, monkeypatch):
+    (trials / "broken.c3d").write_bytes(b"not a c3d at all")
+    out = tmp_path / "out"
+    assert main(["batch", "--config", FINGER, "--markers", str(trials / "*.c3d"), "--out-dir", str(out)]) == 1
+    log = (out / "broken.log").read_text().splitlines()
+    assert log[0] == "artic-est batch: trial broken" and log[1].startswith("settings: {")
+    assert log[2] == f"== tracking {trials / 'broken.c3d'} on {os.path.abspath(FINGER)}"
+    assert log[3].startswith(f"error: {trials / 'broken.c3d'}: not a C3D file") and log[4].startswith('result: {"status": "')
+    log = (out / "t1.log").read_text().splitlines()
+    assert log[3].startswith("jerk_psd x ") and log[4].startswith("360 rows, ") and "markers used on average" in log[4]
+    assert log[-2] == f"wrote {out / 't1.csv'}" and log[-1].startswith('result: {"status": "ok", "frames": 360')
+    # an unexpected error: its traceback too
+    import artic_est.tracking
+
+    def broken(*args, **kwargs):
+        raise ValueError("a bug")
+
+    monkeypatch.setattr(artic_est.tracking, "track_recording", broken)
+    assert main(["batch", "--config", FINGER, "--markers", str(trials / "t0.c3d"), "--out-dir", str(tmp_path / "bug")]) == 1
+    log = (tmp_path / "bug" / "t0.log").read_text()
+    assert "error: ValueError: a bug\nTraceback (most recent call last):" in log and "in track_one" in log
+    assert _statuses(tmp_path / "bug") == {"t0": "ValueError: a bug"}
+
+
+def test_a_rerun_skips_what_is_up_to_date_redoes_what_changed_and_force_redoes_all(tmp_path, trials, capsys):
+    out = tmp_path / "out"
+    argv = ["batch", "--config", FINGER, "--markers", str(trials / "*.c3d"), "--out-dir", str(out), "--calibrate", "--frames", "20",
+            "--plots"]
+    assert main(argv) == 0
+    first, made = _summary(out), _mtimes(out)
+    assert len(made) == 3 * 4  # angles, calibration, figure, log
+    capsys.readouterr()
+    assert main(argv) == 0  # nothing to do: every row read back from its log, no file touched
+    printed = capsys.readouterr().out.splitlines()
+    assert printed == [f"[{k + 1}/3] t{k}: ok (up to date), 360 frames" + printed[k].split("360 frames")[1] for k in range(3)] + [
+        f"3 trials ok (3 up to date) -> {out / 'summary.csv'}"]
+    assert _mtimes(out) == made
+    assert _summary(out) == [{**row, "status": "ok (up to date)"} for row in first]
+    os.utime(trials / "t1.c3d")  # t1's markers changed: t1 alone redone, calibration included
+    assert main(argv) == 0
+    assert _statuses(out) == {"t0": "ok (up to date)", "t1": "ok", "t2": "ok (up to date)"}
+    now = _mtimes(out)
+    assert {name for name in made if now[name] != made[name]} == {"t1.csv", "t1.calib.yaml", "t1.png", "t1.log"}
+    assert _timeless(_summary(out))[1] == _timeless(first)[1]
+    assert main([*argv, "--force"]) == 0
+    assert set(_statuses(out).values()) == {"ok"} and all(_mtimes(out)[name] != now[name] for name in now)
+    assert _timeless(_summary(out)) == _timeless(first)
+    (out / "t2.png").unlink()  # an output gone: that trial redone
+    assert main(argv) == 0
+    assert _statuses(out) == {"t0": "ok (up to date)", "t1": "ok (up to date)", "t2": "ok"}
+    assert main([*argv, "--degrees"]) == 0  # a flag that shapes the outputs: every trial redone
+    assert set(_statuses(out).values()) == {"ok"}
+
+
+def test_a_rerun_keeps_a_shared_calibration_that_is_up_to_date(tmp_path, trials, capsys):
+    static = _record(tmp_path / "static.c3d", seconds=1.0, seed=7)
+    out = tmp_path / "out"
+    argv = ["batch", "--config", FINGER, "--markers", str(trials / "*.c3d"), "--out-dir", str(out), "--calibrate-on", str(static),
+            "--frames", "20"]
+    assert main(argv) == 0
+    made = _mtimes(out)
+    os.utime(trials / "t0.c3d")
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "calibration on" not in capsys.readouterr().out  # not solved again
+    assert _statuses(out) == {"t0": "ok", "t1": "ok (up to date)", "t2": "ok (up to date)"}
+    now = _mtimes(out)
+    assert {name for name in made if now[name] != made[name]} == {"t0.csv", "t0.log"}
+    log = (out / "t0.log").read_text()
+    assert "(kept: up to date since an earlier run)\nparameter " in log and f"wrote {out / 'calibration.yaml'}" in log
+    os.utime(static)  # the calibration's recording changed: solved again, every trial redone on it
+    assert main(argv) == 0
+    assert f"calibration on static.c3d: ok -> {out / 'calibration.yaml'}" in capsys.readouterr().out
+    assert set(_statuses(out).values()) == {"ok"} and all(_mtimes(out)[name] != now[name] for name in now)
+
+
+def test_the_progress_bar_counts_trials_on_a_terminal_only():
+    import io
+
+    from artic_est.batch_report import ProgressBar, TrialResult
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    terminal = Terminal()
+    with ProgressBar(2, stream=terminal) as bar:
+        bar.trial(TrialResult("a", "ok", 1.0, 10, 1.0, 7.0))
+        bar.line("[1/2] a: ok")
+        bar.trial(TrialResult("b", "why", 1.0))
+    drawn = terminal.getvalue()
+    assert "[" + "#" * 12 + "." * 12 + "] 1/2 trials, 1 ok, 0 failed, 0:00 elapsed" in drawn
+    assert "2/2 trials, 1 ok, 1 failed" in drawn and drawn.endswith("\r\x1b[K")  # cleared at the end
+    quiet = io.StringIO()
+    with ProgressBar(2, stream=quiet) as bar:
+        bar.trial(TrialResult("a", "ok", 1.0))
+    assert quiet.getvalue() == ""
 
 
 def test_help_loads_no_heavy_module():

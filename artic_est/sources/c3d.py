@@ -24,11 +24,13 @@ import struct
 import subprocess
 import sys
 import tempfile
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import ezc3d
 import numpy as np
+import numpy.typing as npt
 
 from ..errors import MarkerDataError
 from .base import MarkerData, atomic_output, checked, unit_scale
@@ -152,9 +154,38 @@ def write_c3d(path: str | os.PathLike[str], data: MarkerData, units: str = "mm")
     Raises:
         MarkerDataError: the data are invalid, not evenly timed or too long, or the file cannot be written.
     """
+    scale = unit_scale(units, f"{os.fspath(path)}: units")
+    write_c3d_points(path, data.times, data.markers / scale, data.labels, data.rate, units)
+
+
+def write_c3d_points(
+    path: str | os.PathLike[str],
+    times: npt.ArrayLike,
+    points: npt.ArrayLike,
+    labels: Sequence[str],
+    rate: float,
+    units: str = "mm",
+    point_parameters: Mapping[str, Sequence[str]] | None = None,
+) -> None:
+    """Write points already in the file's units as a C3D file (what `write_c3d` does, for any kind of point).
+
+    Args:
+        path: The .c3d file to write; replaced only once it is complete.
+        times: (T,) [s], (k0 + k) / rate; T at most 2**24.
+        points: (T, P, 3) values as the file holds them (markers in `units`, angles in [deg], ...);
+            NaN = invalid (residual -1).
+        labels: P distinct point names (POINT:LABELS).
+        rate: Frame rate [Hz] (POINT:RATE).
+        units: POINT:UNITS: "mm", "cm" or "m".
+        point_parameters: More POINT string parameters, e.g. {"ANGLES": [...], "ANGLE_UNITS": ["deg"]}
+            (Vicon's point types); empty lists are left out.
+
+    Raises:
+        MarkerDataError: as `write_c3d`.
+    """
     target = os.fspath(path)
-    data = checked(target, data.times, data.markers, data.labels, data.rate)
-    scale = unit_scale(units, f"{target}: units")
+    data = checked(target, times, points, labels, rate)
+    unit_scale(units, f"{target}: units")
     first_frame = int(round(data.times[0] * data.rate))
     lag_s = np.abs(data.times - (first_frame + np.arange(len(data))) / data.rate).max()
     if first_frame < 0 or lag_s > 0.01 / data.rate:
@@ -167,17 +198,20 @@ def write_c3d(path: str | os.PathLike[str], data: MarkerData, units: str = "mm")
             f"{target}: {len(data)} frames from frame {first_frame} is beyond what C3D counts exactly "
             f"({_MAX_FRAMES} frames, frame numbers below 2**32); split the recording, shift its times to start near 0, or write .npz"
         )
-    missing = np.any(np.isnan(data.markers), axis=2)  # (T, M)
-    points = np.ones((4, len(data.labels), len(data)))
-    points[:3] = np.where(missing[..., None], 0.0, data.markers / scale).transpose(2, 1, 0)
+    missing = np.any(np.isnan(data.markers), axis=2)  # (T, P)
+    values = np.ones((4, len(data.labels), len(data)))
+    values[:3] = np.where(missing[..., None], 0.0, data.markers).transpose(2, 1, 0)
     c3d = ezc3d.c3d()
     c3d["header"]["points"]["first_frame"] = min(first_frame, _WORD - 1)  # the real one is in TRIAL if it is more
     c3d["parameters"]["POINT"]["RATE"]["value"] = [data.rate]
     c3d["parameters"]["POINT"]["LABELS"]["value"] = list(data.labels)
     c3d["parameters"]["POINT"]["UNITS"]["value"] = [units]
+    for name, value in (point_parameters or {}).items():
+        if len(value):
+            c3d.add_parameter("POINT", name, [str(v) for v in value])
     if first_frame + len(data) > _WORD:
         _add_long_count(c3d, first_frame, len(data))
-    c3d["data"]["points"] = points
+    c3d["data"]["points"] = values
     c3d["data"]["meta_points"] = {"residuals": np.where(missing.T, -1.0, 0.0)[None]}
     with atomic_output(target) as tmp:
         try:
