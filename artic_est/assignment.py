@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 from .ekf import Estimate, JerkEKF
 from .errors import TrackingError
 from .ik import rigid_alignment, solve_ik
-from .kernels import FORBIDDEN, assignment_costs, place_points
+from .kernels import FORBIDDEN, assignment_costs, missing_age, place_points
 from .model import MarkerModel
 from .sources.base import MarkerData
 
@@ -418,15 +418,9 @@ class LabellingFilter:
         the noise level, it is taken and the track restarts from it by IK; if not, the next try
         waits `RECAPTURE_BACKOFF_S`.
         """
+        if missing_age(marker_point, n_points, t, self._missing_since) <= RECAPTURE_S or t < self._next_recapture:
+            return None
         n_assigned = int(np.count_nonzero(marker_point >= 0))
-        if n_assigned == len(marker_point) or n_points == n_assigned:  # every marker has a point, or no point is left over
-            self._missing_since[:] = np.inf
-            return None
-        missing = marker_point < 0
-        self._missing_since[~missing] = np.inf
-        self._missing_since[missing] = np.minimum(self._missing_since[missing], t)
-        if t < self._next_recapture or not np.any(t - self._missing_since > RECAPTURE_S):
-            return None
         sigma = float(np.max(self.model.marker_std))
         rows = np.flatnonzero(~np.isnan(points).any(axis=1))
         (matched, minus_rms), found, _ = _fit_labels(self.model, np.ascontiguousarray(points[rows]), self.ekf.q, MATCH_SIGMAS * sigma)

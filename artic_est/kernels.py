@@ -643,3 +643,32 @@ def place_points(points: np.ndarray, rows: np.ndarray, cols: np.ndarray, costs: 
             frame[i, 0], frame[i, 1], frame[i, 2] = points[k, 0], points[k, 1], points[k, 2]
             n += 1
     return n
+
+
+@_jit
+def missing_age(marker_point: np.ndarray, n_points: int, t: float, since: np.ndarray) -> float:
+    """How long [s] a marker has had no point while points were left over: `since` (M,) updated in place.
+
+    Args:
+        marker_point: Point index per marker (M,), -1 = missing.
+        n_points: Points in the frame.
+        t: The frame's time [s].
+        since: Per marker, the time it has been missing since with points left over (inf: not).
+
+    Returns:
+        The longest such time over the markers (0 when none).
+    """
+    n_assigned = 0
+    for i in range(marker_point.shape[0]):
+        if marker_point[i] >= 0:
+            n_assigned += 1
+    oldest = 0.0
+    for i in range(marker_point.shape[0]):
+        if marker_point[i] >= 0 or n_points == n_assigned:
+            since[i] = np.inf
+        else:
+            if since[i] > t:
+                since[i] = t
+            if t - since[i] > oldest:
+                oldest = t - since[i]
+    return oldest
