@@ -320,3 +320,18 @@ def test_unlabelled_points_over_udp_are_labelled_by_the_filter(finger: MarkerMod
     rmse = np.sqrt(np.mean(tracking_errors(finger, track, truth.time, truth.q)[settled] ** 2, axis=0))
     labelled_rmse = np.sqrt(np.mean(tracking_errors(finger, offline, truth.time, truth.q)[offline.time > SETTLE_S] ** 2, axis=0))
     assert np.all(rmse <= 1.1 * labelled_rmse), np.degrees([rmse, labelled_rmse])
+
+
+@pytest.mark.timeout(20)
+def test_a_slow_first_step_is_not_idleness() -> None:
+    """The consumer's first step may take long (kernels compiling on a fresh install): the frames waiting meanwhile
+    are still taken, the idle timeout counts only the time spent waiting for one (CI caught this)."""
+    source = UdpSource("udp://127.0.0.1:0", LABELS, timeout=0.3)
+    with source:
+        _send_all(source.url, [encode_frame(k, 0.01 * k, np.zeros((3, 3))) for k in range(5)])
+        times = []
+        for t, _ in source:
+            times.append(t)
+            if len(times) == 1:
+                time.sleep(0.6)  # longer than the idle timeout
+    assert times == [0.0, 0.01, 0.02, 0.03, 0.04]

@@ -396,9 +396,9 @@ class QtmSource:
                         counts.lost += number - newest - 1
                     newest, newest_t = number, t
                     counts.received += 1
-                    idle_since = wallclock.monotonic()
                     self.last_receive_s, self.last_ids = received, ids
                     yield t, markers
+                    idle_since = wallclock.monotonic()  # the consumer's time (a first step compiling kernels) is not idleness
                 elif item is _MALFORMED:
                     counts.malformed += 1
                 elif isinstance(item, _End):

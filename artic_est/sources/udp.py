@@ -287,7 +287,7 @@ class UdpSource:
         sock, counts, labels, index = self._socket, self.counts, self.labels, self._index
         order = FrameOrder(counts)
         deadline = math.inf if self.seconds is None else self._opened + self.seconds
-        idle_since = wallclock.monotonic()  # of the last frame used: junk or late datagrams do not keep the stream up
+        idle_since = wallclock.monotonic()  # since the last frame used was handed over: junk or late datagrams do not keep the stream up
         buffer = bytearray(MAX_DATAGRAM)
         view = memoryview(buffer)
         sock.settimeout(POLL_S)
@@ -318,8 +318,8 @@ class UdpSource:
                 order.event = None
             if used_t is None:
                 continue
-            idle_since = now
             yield used_t, (markers[~np.isnan(markers[:, 0])] if not self.labelled else markers)
+            idle_since = wallclock.monotonic()  # the consumer's time (a first step compiling kernels) is not idleness
 
 
 # the sender -----------------------------------------------------------------------------------
