@@ -43,6 +43,17 @@ def add_model_arguments(parser: argparse.ArgumentParser, required: bool = True) 
     group.add_argument("--plugin", metavar="NAME", help="a reference plugin, e.g. index_finger")
 
 
+def add_reading_arguments(parser: argparse.ArgumentParser) -> None:
+    """How a --markers file is read: --unlabelled / --relabel, --allow-truncated (track and calibrate)."""
+    labels = parser.add_mutually_exclusive_group()
+    labels.add_argument("--unlabelled", action="store_true", help="ignore the markers' labels: points in any order and count, "
+                        "each frame labelled by the filter (minimum-cost assignment on the predicted markers)")
+    labels.add_argument("--relabel", action="store_true", help="the labels are a hint: re-matched to the predicted markers each frame "
+                        "(label swaps and mislabels corrected)")
+    parser.add_argument("--allow-truncated", action="store_true",
+                        help="read a .trc / .tsv with fewer rows than its header announces (refused otherwise: a truncated export)")
+
+
 def load_model(args: argparse.Namespace) -> MarkerModel:
     """The model the --config / --urdf / --plugin flags name."""
     from .model import MarkerModel, plugin_config_path
@@ -221,13 +232,7 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
     flag = parser.add_argument
     flag("--markers", metavar="FILE", help="recording (.c3d .trc .tsv .csv .npz); without it: a simulated recording "
          "(10 s, 480 Hz, 3 mm noise, 10 %% occlusion) tracked against its truth")
-    labels = parser.add_mutually_exclusive_group()
-    labels.add_argument("--unlabelled", action="store_true", help="ignore the markers' labels: points in any order and count, "
-                        "each frame labelled by the filter (minimum-cost assignment on the predicted markers)")
-    labels.add_argument("--relabel", action="store_true", help="the labels are a hint: re-matched to the predicted markers each frame "
-                        "(label swaps and mislabels corrected)")
-    flag("--allow-truncated", action="store_true",
-         help="read a .trc / .tsv with fewer rows than its header announces (refused otherwise: a truncated export)")
+    add_reading_arguments(parser)
     flag("--out", default="angles.csv", metavar="FILE", help="angles .csv or .npz, or for OpenSim .mot (degrees) or .sto "
          "(degrees, with stds), or .c3d: the recording's markers, the model's <name>_model markers and the joint angles "
          "(degrees, POINT:ANGLES), one row per marker frame (default angles.csv)")
@@ -667,13 +672,7 @@ def _calibrate_arguments(parser: argparse.ArgumentParser) -> None:
     flag = parser.add_argument
     flag("--markers", required=True, metavar="FILE",
          help="recording (.c3d .trc .tsv .csv .npz), positions in m unless the file says otherwise")
-    labels = parser.add_mutually_exclusive_group()
-    labels.add_argument("--unlabelled", action="store_true", help="ignore the markers' labels: points in any order and count, "
-                        "each frame labelled by the filter (minimum-cost assignment on the predicted markers)")
-    labels.add_argument("--relabel", action="store_true", help="the labels are a hint: re-matched to the predicted markers each frame "
-                        "(label swaps and mislabels corrected)")
-    flag("--allow-truncated", action="store_true",
-         help="read a .trc / .tsv with fewer rows than its header announces (refused otherwise: a truncated export)")
+    add_reading_arguments(parser)
     flag("--frames", type=_frame_count, default=None, metavar="N|all",
          help="'all' (the default): the whole recording, the parameters that maximise the tracking filter's likelihood of "
          "every frame (consistent; about 1.3 s per second of 480 Hz finger data, 8 s for the 26-DOF hand; "

@@ -250,6 +250,26 @@ def _mahalanobis3(s: np.ndarray, r: np.ndarray) -> float:
 
 
 @_jit
+def _innovation3(jac: np.ndarray, cov: np.ndarray, variance: float, i: int, t: np.ndarray, s: np.ndarray) -> None:
+    """Marker i's innovation covariance s (3, 3) = J_i P_qq J_i' + σ² I, through t (3, nv) = J_i P_qq (both written)."""
+    nv = jac.shape[2]
+    for r in range(3):  # t = J_i P_qq
+        for c in range(nv):
+            acc = 0.0
+            for k in range(nv):
+                acc += jac[i, r, k] * cov[k, c]
+            t[r, c] = acc
+    for r in range(3):  # s = t J_i' + σ² I
+        for c in range(r + 1):
+            acc = 0.0
+            for k in range(nv):
+                acc += t[r, k] * jac[i, c, k]
+            s[r, c] = acc
+            s[c, r] = acc
+        s[r, r] += variance
+
+
+@_jit
 def _hand_out(cov: np.ndarray, va: np.ndarray, dx: np.ndarray, dq: np.ndarray, q_std: np.ndarray) -> None:
     """Split a correction dx (3 nv,): its q part into dq (applied with pin.integrate), the rest added to va; q_std from P."""
     nv = dq.shape[0]
@@ -430,20 +450,7 @@ def gated_update(
         gated[i] = False
         if np.isnan(residual[i, 0]) or np.isnan(residual[i, 1]) or np.isnan(residual[i, 2]):
             continue
-        for r in range(3):  # t = J_i P_qq
-            for c in range(nv):
-                acc = 0.0
-                for k in range(nv):
-                    acc += jac[i, r, k] * cov[k, c]
-                t[r, c] = acc
-        for r in range(3):  # s = t J_i' + σ² I
-            for c in range(r + 1):
-                acc = 0.0
-                for k in range(nv):
-                    acc += t[r, k] * jac[i, c, k]
-                s[r, c] = acc
-                s[c, r] = acc
-            s[r, r] += variance[i]
+        _innovation3(jac, cov, variance[i], i, t, s)
         if _mahalanobis3(s, residual[i]) > gate:
             gated[i] = True
             n_gated += 1
@@ -593,20 +600,7 @@ def assignment_costs(cov: np.ndarray, jac: np.ndarray, positions: np.ndarray, va
     s = np.empty((3, 3))
     r = np.empty(3)
     for i in range(n_markers):
-        for a in range(3):  # t = J_i P_qq
-            for c in range(nv):
-                acc = 0.0
-                for k in range(nv):
-                    acc += jac[i, a, k] * cov[k, c]
-                t[a, c] = acc
-        for a in range(3):  # s = t J_i' + σ² I
-            for b in range(a + 1):
-                acc = 0.0
-                for k in range(nv):
-                    acc += t[a, k] * jac[i, b, k]
-                s[a, b] = acc
-                s[b, a] = acc
-            s[a, a] += variance[i]
+        _innovation3(jac, cov, variance[i], i, t, s)
         for k in range(n_points):
             for a in range(3):
                 r[a] = points[k, a] - positions[i, a]

@@ -29,3 +29,18 @@ def assert_close(actual, expected, atol: float = 1e-9, rtol: float = 0.0) -> Non
 def model_path(request) -> Path:
     """Each repo model config in turn: the reference finger, a fixed chain, a floating chain."""
     return request.param
+
+
+@pytest.fixture(scope="session")
+def opensim():
+    """The `opensim` package, its log file off; skipped where it does not install, but never in CI."""
+    try:
+        import opensim
+    except ImportError as error:  # wheels: Linux / Windows, CPython 3.11-3.13 (see the test extra)
+        reason = f"opensim does not import here ({error}); pip install 'opensim>=4.6' (Linux, Python 3.11-3.13)"
+        if IN_CI:
+            pytest.fail(f"CI=true: {reason}")
+        pytest.skip(reason)
+    opensim.Logger.removeFileSink()  # else an opensim.log in the working folder
+    opensim.Logger.setLevelString("warn")
+    return opensim

@@ -215,8 +215,8 @@ def test_mocap_xml_in_millimetres_shuffled_with_an_extra_and_an_absent_marker(py
         outlet.push_chunk(sent[k : k + 1], t0 + 0.01 * k)
     times, frames = receive(source, 5)
     stderr = capsys.readouterr().err
-    assert "model markers absent from the stream, treated as missing: ['m7']" in stderr
-    assert "ignoring markers the model does not use: ['zz']" in stderr
+    assert "model markers absent from the data, treated as missing: ['m7']" in stderr
+    assert "ignoring labels the model does not use: ['zz']" in stderr
     assert_close(times - source.time_correction, t0 + 0.01 * np.arange(5), atol=1e-9)
     expected = np.full((5, finger.n_markers, 3), np.nan)
     expected[:, :-1] = sent_m[:, :-1]

@@ -20,7 +20,7 @@ from artic_est.opensim_files import base_euler_xyz, euler_xyz_from_body_rate, wr
 from artic_est.sources import simulate, write_markers
 from artic_est.tracking import Track, track_recording
 
-from conftest import CHAIN_FLOATING, IN_CI, assert_close
+from conftest import CHAIN_FLOATING, assert_close
 
 HEADER_KEYS = ("version", "nRows", "nColumns", "inDegrees")
 
@@ -199,21 +199,6 @@ def test_cli_refuses_an_unknown_angles_extension_in_one_line(tmp_path, capsys):
 
 
 # OpenSim itself ------------------------------------------------------------------------------------
-
-
-@pytest.fixture(scope="module")
-def opensim():
-    """The `opensim` package, its log file off; skipped where it does not install, but never in CI."""
-    try:
-        import opensim
-    except ImportError as error:  # wheels: Linux / Windows, CPython 3.11-3.13 (see the test extra)
-        reason = f"opensim does not import here ({error}); pip install 'opensim>=4.6' (Linux, Python 3.11-3.13)"
-        if IN_CI:
-            pytest.fail(f"CI=true: {reason}")
-        pytest.skip(reason)
-    opensim.Logger.removeFileSink()  # else an opensim.log in the working folder
-    opensim.Logger.setLevelString("warn")
-    return opensim
 
 
 def _table_columns(osim, path):

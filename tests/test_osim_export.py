@@ -25,27 +25,12 @@ from artic_est.sources.files import write_markers
 from artic_est.sources.sim import simulate
 from artic_est.tracking import Track, track_recording
 
-from conftest import CHAIN, CHAIN_FLOATING, IN_CI, INDEX_FINGER, assert_close
+from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
 
 pytestmark = pytest.mark.timeout(60)
 MODELS = pytest.mark.parametrize("config", [INDEX_FINGER, CHAIN, CHAIN_FLOATING], ids=["index_finger", "chain", "chain_floating"])
 IK_ACCURACY = 1e-8  # InverseKinematicsTool's `accuracy`; its default 1e-5 leaves degrees of error on a finger-sized model
 ROTATIONAL = 1  # opensim.Coordinate.MotionType: Rotational
-
-
-@pytest.fixture(scope="module")
-def opensim():
-    """The `opensim` package, its log file off; skipped where it does not install, but never in CI."""
-    try:
-        import opensim
-    except ImportError as error:  # wheels: Linux / Windows, CPython 3.11-3.13 (see the test extra)
-        reason = f"opensim does not import here ({error}); pip install 'opensim>=4.6' (Linux, Python 3.11-3.13)"
-        if IN_CI:
-            pytest.fail(f"CI=true: {reason}")
-        pytest.skip(reason)
-    opensim.Logger.removeFileSink()  # else an opensim.log in the working folder
-    opensim.Logger.setLevelString("warn")
-    return opensim
 
 
 def poses_track(model: MarkerModel, q: np.ndarray) -> Track:

@@ -54,29 +54,56 @@ class MarkerData:
         return MarkerData(self.times[:n], self.markers[:n], self.labels, self.rate)
 
     def matched(self, names: Sequence[str], source: str = "markers") -> MarkerData:
-        """Reorder the columns to `names` (the model's markers), matching by label.
+        """Reorder the columns to `names` (the model's markers), matching by label (`label_columns`).
 
         A name absent from the data becomes an all-NaN column with a warning; labels the model
         does not know are dropped with a notice; no label in common is an error.
         """
-        index = {label: i for i, label in enumerate(self.labels)}
-        common = [n for n in names if n in index]
-        if not common:
-            raise MarkerDataError(
-                f"{source}: no marker label in common with the model; file has {list(self.labels)[:12]}, "
-                f"model expects {list(names)}; rename the labels or the model's markers"
-            )
-        missing = [n for n in names if n not in index]
-        extra = [label for label in self.labels if label not in set(names)]
-        if missing:
-            print(f"warning: {source}: model markers absent from the data, treated as missing: {missing}", file=sys.stderr)
-        if extra:
-            print(f"notice: {source}: ignoring labels the model does not use: {extra}", file=sys.stderr)
+        columns = label_columns(self.labels, names, source, "file")
         out = np.full((len(self.times), len(names), 3), np.nan)
-        for j, n in enumerate(names):
-            if n in index:
-                out[:, j] = self.markers[:, index[n]]
+        for j, column in enumerate(columns):
+            if column >= 0:
+                out[:, j] = self.markers[:, column]
         return MarkerData(self.times, out, tuple(names), self.rate)
+
+
+def label_columns(
+    found: Sequence[str], names: Sequence[str], where: str, holder: str, fix: str = "rename the labels or the model's markers"
+) -> list[int]:
+    """The column of each model marker of `names` among the labels `found` (the first of a repeated one; -1: absent).
+
+    A model marker absent gets a warning on stderr (it will be missing), labels the model does not
+    use a notice, and no label in common is a one-line MarkerDataError naming both lists.
+
+    Args:
+        found: The source's labels, in its column order.
+        names: The model's marker names.
+        where: The file or flag, first in every message.
+        holder: What holds the labels, for the error ("file", "stream", "QTM").
+        fix: The error's advice.
+    """
+    index: dict[str, int] = {}
+    for i, label in enumerate(found):
+        index.setdefault(label, i)
+    columns = [index.get(name, -1) for name in names]
+    if all(column < 0 for column in columns):
+        raise MarkerDataError(
+            f"{where}: no marker label in common with the model; {holder} has {list(found)[:12]}, "
+            f"model expects {list(names)}; {fix}"
+        )
+    missing = [name for name, column in zip(names, columns) if column < 0]
+    extra = [label for label in found if label not in set(names)]
+    if missing:
+        print(f"warning: {where}: model markers absent from the data, treated as missing: {missing}", file=sys.stderr)
+    if extra:
+        print(f"notice: {where}: ignoring labels the model does not use: {extra}", file=sys.stderr)
+    return columns
+
+
+def check_idle_timeout(timeout: float) -> None:
+    """A live source's idle timeout [s] must be > 0 (one-line MarkerDataError)."""
+    if not timeout > 0:
+        raise MarkerDataError(f"timeout: {timeout} s is not > 0; give the idle time that ends the stream in s")
 
 
 def validate_markers(times: np.ndarray, markers: np.ndarray, n_labels: int | None = None) -> None:

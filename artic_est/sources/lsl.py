@@ -63,7 +63,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import MarkerDataError
-from .base import MarkerData
+from .base import MarkerData, check_idle_timeout, label_columns
 
 if TYPE_CHECKING:  # only named in annotations: the model and the filter load Pinocchio
     from ..ekf import Estimate
@@ -360,8 +360,7 @@ class LslSource:
     ) -> None:
         what = "--source"
         key, value = parse_lsl_url(url, what)
-        if not timeout > 0:
-            raise MarkerDataError(f"timeout: {timeout} s is not > 0; give the idle time that ends the stream in s")
+        check_idle_timeout(timeout)
         if not resolve_timeout > 0:
             raise MarkerDataError(f"--resolve-timeout: {resolve_timeout} s is not > 0; give how long to look for the stream in s")
         if order not in ("xml", "model"):
@@ -450,29 +449,16 @@ class LslSource:
                 dropped = [layout.markers[j] for j in np.flatnonzero(~complete)]
                 print(f"notice: {where}: ignoring markers without all of x, y, z: {dropped}", file=sys.stderr)
             return _gather(layout.channels[keep], layout.scale[keep], layout.confidence[keep]), len(keep)
-        index = {name: j for j, name in enumerate(layout.markers)}
-        common = [name for name in self.labels if name in index]
-        if not common:
-            raise MarkerDataError(
-                f"{where}: no marker label in common with the model; stream has {list(layout.markers)[:12]}, "
-                f"model expects {list(self.labels)}; rename the labels or the model's markers"
-            )
-        for name in common:
-            axes = layout.channels[index[name]]
-            if np.any(axes < 0):
+        rows = label_columns(layout.markers, self.labels, where, "stream")
+        for name, j in zip(self.labels, rows):
+            axes = layout.channels[j]
+            if j >= 0 and np.any(axes < 0):
                 have = "".join(a for a, c in zip(_AXIS_NAMES, axes) if c >= 0)
                 lacks = "".join(a for a, c in zip(_AXIS_NAMES, axes) if c < 0)
                 raise MarkerDataError(
                     f"{where}: marker {name!r} has channels for {have} but none for {lacks}; "
                     "describe all of PositionX, PositionY, PositionZ"
                 )
-        missing = [name for name in self.labels if name not in index]
-        extra = [name for name in layout.markers if name not in set(self.labels)]
-        if missing:
-            print(f"warning: {where}: model markers absent from the stream, treated as missing: {missing}", file=sys.stderr)
-        if extra:
-            print(f"notice: {where}: ignoring markers the model does not use: {extra}", file=sys.stderr)
-        rows = [index.get(name, -1) for name in self.labels]
         columns = np.array([layout.channels[j] if j >= 0 else [-1, -1, -1] for j in rows], dtype=np.intp)
         scale = np.array([layout.scale[j] if j >= 0 else [1.0, 1.0, 1.0] for j in rows])
         confidence = np.array([layout.confidence[j] if j >= 0 else -1 for j in rows], dtype=np.intp)

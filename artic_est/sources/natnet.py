@@ -61,6 +61,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import MarkerDataError
+from .base import check_idle_timeout
 
 Array = npt.NDArray[np.float64]
 
@@ -361,8 +362,7 @@ class NatNetSource:
         stop: threading.Event | None = None,
         unlabelled: bool = False,
     ) -> None:
-        if not timeout > 0:
-            raise MarkerDataError(f"timeout: {timeout} s is not > 0; give the idle time that ends the stream in s")
+        check_idle_timeout(timeout)
         address = parse_natnet_url(url)
         if address.command_port == 0:
             raise MarkerDataError(f"--source {url}: command port 0 is not a server's port; give Motive's (1510 by default)")

@@ -32,7 +32,6 @@ import math
 import queue
 import socket
 import struct
-import sys
 import threading
 import time as wallclock
 import xml.etree.ElementTree as ElementTree
@@ -45,6 +44,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import MarkerDataError
+from .base import check_idle_timeout, label_columns
 
 Array = npt.NDArray[np.float64]
 
@@ -158,8 +158,7 @@ class QtmSource:
         host, port = parse_qtm_url(url)
         self.url = f"qtm://[{host}]:{port}" if ":" in host else f"qtm://{host}:{port}"
         self._what = f"--source {self.url}"
-        if not timeout > 0:
-            raise MarkerDataError(f"timeout: {timeout} s is not > 0; give the idle time that ends the stream in s")
+        check_idle_timeout(timeout)
         if not labels and not unlabelled:
             raise MarkerDataError(f"{self._what}: no model markers to match QTM's labels to; give the model's marker names")
         try:
@@ -279,24 +278,11 @@ class QtmSource:
         if not self.labelled:
             return
         self.qtm_labels = tuple((label.findtext("Name") or "").strip() for label in root.iterfind("The_3D/Label"))
-        index: dict[str, int] = {}
-        for i, name in enumerate(self.qtm_labels):
-            index.setdefault(name, i)
-        common = [name for name in self.labels if name in index]
-        if not common:
-            has = f"QTM has {list(self.qtm_labels)[:12]}" if self.qtm_labels else "QTM has no labelled markers (no AIM model applied?)"
-            raise MarkerDataError(
-                f"{self._what}: no marker label in common with the model; {has}, model expects {list(self.labels)}; "
-                "rename the labels or the model's markers, or stream unlabelled points"
-            )
-        missing = [name for name in self.labels if name not in index]
-        extra = [name for name in self.qtm_labels if name not in set(self.labels)]
-        if missing:
-            print(f"warning: {self._what}: model markers absent from the data, treated as missing: {missing}", file=sys.stderr)
-        if extra:
-            print(f"notice: {self._what}: ignoring labels the model does not use: {extra}", file=sys.stderr)
-        self._take = np.array([index[name] for name in common], dtype=np.intp)
-        self._put = np.array([j for j, name in enumerate(self.labels) if name in index], dtype=np.intp)
+        holder = "QTM" if self.qtm_labels else "QTM (no labelled markers: no AIM model applied?)"
+        columns = label_columns(self.qtm_labels, self.labels, self._what, holder,
+                                "rename the labels or the model's markers, or stream unlabelled points (--unlabelled)")  # fmt: skip
+        self._put = np.array([j for j, column in enumerate(columns) if column >= 0], dtype=np.intp)
+        self._take = np.array([columns[j] for j in self._put], dtype=np.intp)
 
     def _on_packet(self, packet: object) -> None:
         """qtm-rt's callback, in the asyncio thread: decode a Data packet and queue it (never raises)."""

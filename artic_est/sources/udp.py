@@ -49,7 +49,7 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import MarkerDataError
-from .base import MarkerData
+from .base import MarkerData, check_idle_timeout
 from .sequence import FrameOrder
 
 Array = npt.NDArray[np.float64]
@@ -245,8 +245,7 @@ class UdpSource:
             if n_markers is None or n_markers < 1:
                 raise MarkerDataError("UdpSource: give the marker labels or n_markers >= 1")
             labels = [f"m{i}" for i in range(n_markers)]
-        if not timeout > 0:
-            raise MarkerDataError(f"timeout: {timeout} s is not > 0; give the idle time that ends the stream in s")
+        check_idle_timeout(timeout)
         self.labels: tuple[str, ...] = tuple(labels)
         self.labelled = not unlabelled
         self.rate: float = float(rate)
