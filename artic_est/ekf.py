@@ -210,10 +210,8 @@ class JerkEKF:
             self._apply(self._dq)
             self._last_update = t
         self._bad_frames = self._bad_frames + 1 if n_gated > n_used and n_gated + n_used >= 2 else 0
-        if n_gated and persistent_gating(self._gated_since, used, gated, t) > self.marker_lost_s:
-            self._bad_frames = self.lost_frames  # restart at the next frame
-        elif n_used:
-            persistent_gating(self._gated_since, used, gated, t)
+        if (n_gated or n_used) and persistent_gating(self._gated_since, used, gated, t) > self.marker_lost_s:
+            self._bad_frames = self.lost_frames  # restart at the next frame (0 when nothing is gated)
         if record:
             self._record(t, dt, restart=False)
         return self._estimate(t, q_std, used, gated, nis, n_used, len(self._coupling) if n_used else 0)

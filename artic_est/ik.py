@@ -47,7 +47,7 @@ def align_base(model: MarkerModel, frame: Array, q: Array) -> Array:
 
     Needs 3 visible markers; otherwise q is returned unchanged.
     """
-    visible = ~np.isnan(frame[:, 0])
+    visible = ~np.isnan(frame).any(axis=1)
     if not model.floating or visible.sum() < 3:
         return q
     motion = rigid_alignment(model.positions(q)[visible], frame[visible])
@@ -70,7 +70,7 @@ def solve_ik(
     Minimises the noise-weighted squared residual by damped Gauss-Newton with step halving.
     """
     frame = np.asarray(frame, dtype=float)
-    visible = ~np.isnan(frame[:, 0])
+    visible = ~np.isnan(frame).any(axis=1)
     q = align_base(model, frame, model.neutral()) if q0 is None else np.array(q0, dtype=float)
     model.clip(q)
     if not visible.any():

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import os
 import subprocess
 import sys
@@ -31,7 +30,7 @@ from artic_est.model import MarkerModel
 from artic_est.sources.files import write_markers
 from artic_est.sources.sim import simulate
 
-from timing import command_line, environment, table
+from timing import save_json, table
 
 CASES = {
     "jobs1": ["--jobs", "1"],
@@ -100,10 +99,7 @@ def main() -> None:
           f"({os.cpu_count()} cores)\n")
     print(table(["case", "median wall s", "best wall s", f"speed-up vs {args.cases[0]}", "trials' s (sum)", "rest s"], rows))
     if args.save:
-        with open(args.save, "w") as handle:
-            json.dump({"command": command_line(), "environment": environment(), "wall_s": walls, "trials_s": trials_s,
-                       "load_average": [load_before, load_after]}, handle, indent=2)
-        print(f"saved {args.save}")
+        save_json(args.save, {"wall_s": walls, "trials_s": trials_s, "load_average": [load_before, load_after]})
 
 
 if __name__ == "__main__":

@@ -43,7 +43,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads BLAS
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import shlex  # noqa: E402
 import sys  # noqa: E402
@@ -57,6 +56,8 @@ from artic_est.cli import TUNE_SECONDS  # noqa: E402
 from artic_est.identifiability import told_part  # noqa: E402
 from artic_est.model import MarkerModel  # noqa: E402
 from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd  # noqa: E402
+
+from timing import save_json  # noqa: E402
 
 # the two library calls: one place each -----------------------------------------------------------
 
@@ -348,24 +349,19 @@ def main() -> None:
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}; total {elapsed:.0f} s")
 
     if args.save:
-        with open(args.save, "w") as f:
-            json.dump(
-                {
-                    "command": shlex.join(sys.argv),
-                    "settings": {
-                        "seeds": args.seeds, "seconds": args.seconds, "rom_seconds": args.rom_seconds, "rate_hz": RATE_HZ,
-                        "frames": frames, "conditions": {c: CONDITIONS[c] for c in conditions}, "rom": ROM_SETTINGS,
-                        "refine": args.refine, "settle_s": SETTLE_S,
-                    },
-                    "units": "rmse in the tangent space: rad (joints, base rotation), m (base position)",
-                    "results": results,
-                    "total_s": elapsed,
-                    "python": platform.python_version(),
+        save_json(
+            args.save,
+            {
+                "settings": {
+                    "seeds": args.seeds, "seconds": args.seconds, "rom_seconds": args.rom_seconds, "rate_hz": RATE_HZ,
+                    "frames": frames, "conditions": {c: CONDITIONS[c] for c in conditions}, "rom": ROM_SETTINGS,
+                    "refine": args.refine, "settle_s": SETTLE_S,
                 },
-                f,
-                indent=2,
-            )
-        print(f"saved {args.save}")
+                "units": "rmse in the tangent space: rad (joints, base rotation), m (base position)",
+                "results": results,
+                "total_s": elapsed,
+            },
+        )
 
 
 if __name__ == "__main__":

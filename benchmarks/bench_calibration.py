@@ -30,7 +30,6 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy loads BLAS
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import platform  # noqa: E402
 import shlex  # noqa: E402
 import sys  # noqa: E402
@@ -41,6 +40,8 @@ from artic_est.calibration import calibrate  # noqa: E402
 from artic_est.identifiability import frame_information  # noqa: E402
 from artic_est.model import MarkerModel  # noqa: E402
 from artic_est.sources import simulate  # noqa: E402
+
+from timing import save_json  # noqa: E402
 
 
 def perturbed_truth(model: MarkerModel, rng: np.random.Generator) -> np.ndarray:
@@ -206,18 +207,8 @@ def main() -> None:
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
 
     if args.save:
-        with open(args.save, "w") as f:
-            json.dump(
-                {
-                    "command": shlex.join(sys.argv),
-                    "accuracy": rows,
-                    "times_s": {str(n): t.tolist() for n, t in times.items()},
-                    "scaling": {str(n): r for n, r in scaling.items()},
-                    "python": platform.python_version(),
-                },
-                f,
-                indent=2,
-            )
+        save_json(args.save, {"accuracy": rows, "times_s": {str(n): t.tolist() for n, t in times.items()},
+                              "scaling": {str(n): r for n, r in scaling.items()}})  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -32,7 +32,6 @@ if __name__ == "__main__":  # must precede the first numpy import
 
 import argparse
 import dataclasses
-import json
 import time
 from pathlib import Path
 
@@ -48,7 +47,7 @@ from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
 from artic_est.tracking import track_recording, tune_jerk_psd
 
-from timing import Replay, Stats, command_line, environment, measure, table
+from timing import Replay, Stats, command_line, measure, save_json, table
 
 ROOT = Path(__file__).resolve().parent.parent
 PLUGIN = ROOT / "plugins" / "hand"
@@ -254,7 +253,7 @@ def main() -> None:
     args = parser.parse_args()
     parts = args.only or ["cycle", "calibrate", "real"]
     print(f"`{command_line()}`  (OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')})")
-    out: dict = {"command": command_line(), "environment": environment(), "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
+    out: dict = {"blas_threads": os.environ.get("OPENBLAS_NUM_THREADS")}
     if "cycle" in parts:
         stats = bench_cycle(args.calls, args.runs)
         print("\n### 480 Hz frame cycle (2 predictions + 1 update), 26-DOF hand\n")
@@ -277,9 +276,7 @@ def main() -> None:
             print_real(r)
             out["real"].append(r)
     if args.save:
-        with open(args.save, "w") as f:
-            json.dump(out, f, indent=2)
-        print(f"\nsaved {args.save}")
+        save_json(args.save, out)
 
 
 if __name__ == "__main__":

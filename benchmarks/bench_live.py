@@ -45,6 +45,8 @@ from artic_est.sources.sim import simulate  # noqa: E402
 from artic_est.sources.udp import UdpPublisher, UdpSource, stream_markers  # noqa: E402
 from artic_est.tracking import filter_recording, filter_source  # noqa: E402
 
+from timing import save_json  # noqa: E402
+
 WARM_UP_S = 1.0
 
 
@@ -286,7 +288,7 @@ def main() -> int:
     results = run(args)
     report(results)
     if args.save:
-        Path(args.save).write_text(json.dumps(results, indent=2))
+        save_json(args.save, results)
     return 0
 
 

@@ -11,13 +11,14 @@ Run: python benchmarks/bench_tracking.py [--seeds 5] [--seconds 10] [--plugin in
 from __future__ import annotations
 
 import argparse
-import json
 
 import numpy as np
 
 from artic_est.model import MarkerModel
 from artic_est.sources.sim import simulate
 from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd
+
+from timing import save_json
 
 SETTLE_S = 0.5
 
@@ -92,8 +93,7 @@ def main() -> None:
         fig.savefig(args.plot, dpi=120)
         print(f"\nwrote {args.plot}")
     if args.save:
-        with open(args.save, "w") as handle:
-            json.dump({str(k): v for k, v in results.items()}, handle, indent=2)
+        save_json(args.save, {"results": {str(k): v for k, v in results.items()}})  # keyed by occlusion
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 `measure(fn)` warms up, then times every call of `fn` on its own with `perf_counter` (garbage
 collection off) over several runs, and keeps median / p95 / p99. `save` writes the results with
-the command line and the versions; `compare` prints two saved runs side by side.
+the command line and the versions; `compare` prints two saved runs side by side. `save_json` is
+every benchmark's `--save`: its figures as JSON after the command line and the environment.
 """
 
 from __future__ import annotations
@@ -96,17 +97,16 @@ def table(headers: list[str], rows: list[list]) -> str:
     return "\n".join(lines)
 
 
-def save(path: str, results: dict[str, Stats], extra: dict | None = None) -> None:
-    """Write results (name -> Stats) with the command line, the environment and `extra` as JSON."""
-    out = {
-        "command": command_line(),
-        "environment": environment(),
-        "results": {k: asdict(v) for k, v in results.items()},
-        "extra": extra or {},
-    }
+def save_json(path: str, figures: dict) -> None:
+    """Write a benchmark's figures as JSON: "command" and "environment" first, then the keys of `figures`."""
     with open(path, "w") as f:
-        json.dump(out, f, indent=2)
+        json.dump({"command": command_line(), "environment": environment(), **figures}, f, indent=2)
     print(f"saved {path}")
+
+
+def save(path: str, results: dict[str, Stats], extra: dict | None = None) -> None:
+    """Write results (name -> Stats) and `extra` with `save_json`, in the layout `compare` reads."""
+    save_json(path, {"results": {k: asdict(v) for k, v in results.items()}, "extra": extra or {}})
 
 
 def compare(path_a: str, path_b: str) -> str:
