@@ -61,7 +61,7 @@ from scipy.stats import chi2
 
 from .config import vec3
 from .errors import CalibrationError
-from .identifiability import Direction, identifiable_covariance, prior_decided_directions
+from .identifiability import Direction, identifiable_covariance, prior_decided_directions, told_part
 from .ik import align_base, solve_ik
 from .model import MarkerModel
 from .poses import (
@@ -745,6 +745,7 @@ def calibrate(
         early_refit = False
     x, used, converged = _solve(problem, robust, scale_m, progress, max_iterations - iterations, x, early_refit)
     iterations += used
+    x = _keep_conventions(problem, x, initial)
     warnings: list[str] = [base_warning] if base_warning else []
     if not converged:
         warnings.append(
@@ -837,6 +838,25 @@ def calibrate(
         filter_covariance=filter_covariance,
         marker_std_m=marker_std,
     )
+
+
+def _keep_conventions(problem: _Problem, x: Array, initial: Array) -> Array:
+    """x with the parameters' move from `initial` (P,) along the directions the data leave to the priors undone, poses refitted.
+
+    Those directions are conventions (where the zero pose puts a lone marker, the base about an
+    axis nothing sees: `identifiability.told_part`); the solve drifts along them through the
+    nonlinearity, which turns the tracked angles' zeros away from the config's (a 20-frame
+    solve of the index finger: mcp_abd 3-5x the true model's error even once refined on a
+    recording). The parameters are clipped to their bounds.
+    """
+    work, free = problem.model, problem.free
+    information = np.zeros((len(initial), len(initial)))
+    information[np.ix_(free, free)] = problem.information(x)[0]
+    told = initial + told_part(work, problem.params(x) - initial, information=information)
+    x = x.copy()
+    x[problem.n_v :] = np.clip(told, work.params.lower, work.params.upper)[free]
+    every = np.arange(problem.n_frames)
+    return problem.reseed(x, every, problem.fit_poses(x, every, problem.poses(x), SEED_ITERATIONS)[0])
 
 
 def _marker_noise(problem: _Problem, x: Array, residuals: Array) -> Array:

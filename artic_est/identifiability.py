@@ -159,26 +159,45 @@ def _compensating_joints(model: MarkerModel, qs: Array, free: npt.NDArray[np.int
     return out
 
 
-def identified_directions(model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD) -> tuple[Array, Array]:
+def prior_root(model: MarkerModel, covariance: Array | None = None) -> Array:
+    """A square root R (P, k) of the parameters' prior covariance, R R' = C, over its range (k = rank).
+
+    Default C = diag(prior std²) over the free parameters (R's columns: the free parameters, each
+    scaled by its std); a calibration's posterior (`MarkerModel.param_covariance`, held along the
+    directions it left to the priors) gives its eigenvectors scaled by their stds.
+    """
+    if covariance is None:
+        free = np.flatnonzero(model.params.std > 0)
+        root = np.zeros((len(model.p), free.size))
+        root[free, np.arange(free.size)] = model.params.std[free]
+        return root
+    values, vectors = np.linalg.eigh(0.5 * (covariance + covariance.T))
+    keep = values > 1e-12 * max(float(values.max(initial=0.0)), 1e-300)
+    return vectors[:, keep] * np.sqrt(values[keep])
+
+
+def identified_directions(
+    model: MarkerModel, information: Array, threshold: float = DEFAULT_THRESHOLD, covariance: Array | None = None
+) -> tuple[Array, Array]:
     """The directions of the free parameters the data tell, and how well.
 
-    In the prior-whitened parameters (p_k / std_k) the data's information `information` (P, P)
-    has eigenvectors v_j and data/prior ratios μ_j; kept are those with μ_j ≥ `threshold`.
+    In the prior-whitened parameters z (p = R z, `prior_root`: default p_k / std_k) the data's
+    information `information` (P, P) has eigenvectors v_j and data/prior ratios μ_j; kept are
+    those with μ_j ≥ `threshold`.
+
+    Args:
+        covariance: The prior's covariance (P, P) (default diag(std²) of the model's priors).
 
     Returns:
-        The directions (P, r) in parameter units, S v_j (S = diag(prior std); zero rows for held
-        parameters), and their ratios μ_j (r,).
+        The directions (P, r) in parameter units, R v_j (zero rows for held parameters), and
+        their ratios μ_j (r,).
     """
-    free = np.flatnonzero(model.params.std > 0)
-    out = np.zeros((len(model.p), 0))
-    if free.size == 0:
-        return out, np.zeros(0)
-    scale = model.params.std[free]
-    ratios, vectors = np.linalg.eigh(scale[:, None] * information[np.ix_(free, free)] * scale[None, :])
+    root = prior_root(model, covariance)
+    if root.shape[1] == 0:
+        return np.zeros((len(model.p), 0)), np.zeros(0)
+    ratios, vectors = np.linalg.eigh(root.T @ information @ root)
     keep = ratios >= threshold
-    out = np.zeros((len(model.p), int(keep.sum())))
-    out[free] = scale[:, None] * vectors[:, keep]
-    return out, ratios[keep]
+    return root @ vectors[:, keep], ratios[keep]
 
 
 def identifiable_covariance(

@@ -41,7 +41,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .ekf import LOG_2PI, JerkEKF
-from .identifiability import identified_directions
+from .identifiability import identified_directions, prior_root
 from .model import MarkerModel
 
 if TYPE_CHECKING:
@@ -207,6 +207,7 @@ def fit_recording(
     iterations: int = MAX_ITERATIONS,
     progress=None,
     workers: int | None = None,
+    covariance: Array | None = None,
     **options,
 ) -> RecordingFit:
     """Maximise the filter's log-likelihood of a recording plus the prior over the model's parameters.
@@ -227,24 +228,26 @@ def fit_recording(
         iterations: Most Gauss–Newton steps per stage.
         progress: Optional `progress(stage, done, total)`.
         workers: Processes for the Jacobian's passes (default: up to 2 of the machine's cores).
+        covariance: The prior's covariance (P, P) about `model.params.values`, e.g. a calibration's
+            posterior (`MarkerModel.param_covariance`): p moves only in its range. Default
+            diag(prior std²).
         **options: As `JerkEKF` (`jerk_psd` tuned to the recording, `marker_std`).
     """
     times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
     prm = model.params
-    directions, ratios = identified_directions(model, information)
+    directions, ratios = identified_directions(model, information, covariance=covariance)
     basis = directions / np.sqrt(1.0 + ratios)  # (P, r): each one posterior std of the start
     r = basis.shape[1]
     if r == 0:
         return RecordingFit(model.p.copy(), float("nan"), 0, 0)
     unbasis = np.linalg.pinv(basis)
-    free = prm.std > 0
-    prior_info = np.zeros(len(prm.std))
-    prior_info[free] = 1.0 / prm.std[free] ** 2
-    prior_z = basis.T @ (prior_info[:, None] * basis)  # (r, r)
+    whiten = np.linalg.pinv(prior_root(model, covariance))  # (k, P): the prior is N(0, I) in whiten @ (p - values)
+    prior_info = whiten.T @ whiten  # (P, P)
+    prior_z = basis.T @ prior_info @ basis  # (r, r)
     lower, upper = prm.lower, prm.upper
 
     def objective(p: Array, ekf: _InnovationEKF) -> float:
-        return ekf.likelihood - 0.5 * float(np.sum(prior_info * (p - prm.values) ** 2))
+        return ekf.likelihood - 0.5 * float(np.sum((whiten @ (p - prm.values)) ** 2))
 
     passes = _Passes(model, times, markers, min(2, os.cpu_count() or 1) if workers is None else workers, options)
     try:
@@ -262,7 +265,7 @@ def fit_recording(
             jacobian = np.stack([(whitening.residuals(m) - e) / DIFFERENCE_STEP for m in moved], axis=1)
             for _ in range(iterations):
                 metric = jacobian.T @ jacobian + prior_z
-                gradient = jacobian.T @ e + basis.T @ (prior_info * (p - prm.values))  # of 1/2 |e|² + the prior's
+                gradient = jacobian.T @ e + basis.T @ (prior_info @ (p - prm.values))  # of 1/2 |e|² + the prior's
                 step = -np.linalg.solve(metric, gradient)
                 steps += 1
                 gained = False
@@ -323,7 +326,7 @@ def calibrate_recording(
 
     from .calibration import DEFAULT_MIN_RANGE_RAD, _base_prior_from_data, _check_markers, calibrate, calibrated_model
     from .errors import CalibrationError
-    from .identifiability import frame_information, identifiable_covariance, told_part
+    from .identifiability import frame_information, identifiable_covariance
     from .sources.base import MarkerData
     from .tracking import tune_jerk_psd
 
@@ -339,10 +342,8 @@ def calibrate_recording(
             f"times: give one non-decreasing time in s per frame ({len(markers)}), the recording's timestamps; "
             "or calibrate from N frames (--frames N)"
         )
-    # the start: the joint solve's estimate in the directions the data tell; the others (conventions) stay at the input's
-    told = model.p + told_part(model, first.params - model.p, information=first.information)
-    told = np.clip(told, model.params.lower, model.params.upper)
-    begin = model.with_params(told, marker_std=first.model.config.marker_std)  # the input's prior; the noise the residuals show
+    # the start: the joint solve's estimate (its conventions the input's); the input's prior; the noise the residuals show
+    begin = model.with_params(first.params, marker_std=first.model.config.marker_std)
     data = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0]))
     _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))
     psd = begin.jerk_psd * scale
@@ -371,3 +372,37 @@ def calibrate_recording(
         solver_s=wallclock.perf_counter() - start,
         warnings=([base_warning] if base_warning else []) + first.warnings,
     )
+
+
+def refine_on_recording(model: MarkerModel, times: npt.ArrayLike, markers: npt.ArrayLike, progress=None, **options) -> MarkerModel:
+    """The model with its parameters refined on a recording it is to track: `fit_recording` from its calibration.
+
+    The prior is the model's calibration posterior (`param_covariance`, held along the directions
+    the calibration left to the priors, so the conventions stay; without one, the config's priors)
+    about its values; the recording's data information at the filter's poses picks the
+    directions. The returned model carries p at the maximum and the posterior covariance
+    R (I + R' I R)^-1 R' (`prior_root`), the information I taken there: what the filter's
+    consider term needs. The consistent way to learn p from the tracked recording itself (after a
+    short calibration the lengths, offsets and base are what limit tracking, not the filter).
+
+    Args:
+        model: The (calibrated) model, its jerk model tuned to the recording.
+        times: Frame times (T,) [s], increasing.
+        markers: Frames (T, M, 3) [m] in the model's marker order, NaN = missing.
+        **options: As `JerkEKF`.
+    """
+    from .identifiability import frame_information
+
+    times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
+    covariance = model.param_covariance
+
+    def information_at(p: Array) -> Array:
+        at = model.with_params(p)
+        qs, used = filtered_poses(at, times, markers, **options)
+        rows = used.any(axis=1)
+        return frame_information(at, p, qs[rows], used[rows].astype(float))
+
+    fit = fit_recording(model, times, markers, information_at(model.p), progress=progress, covariance=covariance, **options)
+    root = prior_root(model, covariance)
+    posterior = root @ np.linalg.inv(np.eye(root.shape[1]) + root.T @ information_at(fit.params) @ root) @ root.T
+    return model.with_params(fit.params, covariance=0.5 * (posterior + posterior.T))

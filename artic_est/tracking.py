@@ -14,7 +14,8 @@ from .ekf import Estimate, JerkEKF, max_variances
 from .errors import TrackingError
 from .kernels import predict_state
 from .model import MarkerModel
-from .refine import ParameterEKF, refine_parameters
+from .recording_calibration import refine_on_recording
+from .refine import ParameterEKF
 from .smoother import Smoothed, fall_back_to_filter, rts_smooth, segment_bounds
 from .sources.base import MarkerData
 
@@ -90,7 +91,7 @@ class _Rows:
         return Track.from_estimates(self.estimates, self.covariances, us_per_frame)
 
 
-REFINE_SECONDS = 20.0  # of a recording, what `refine` learns the parameters from (they are constant)
+REFINE_SECONDS = 60.0  # of a recording, what `refine` learns the parameters from (they are constant)
 
 
 def make_filter(model: MarkerModel, record: bool = False, consider: bool = False, refine: bool = False, **options) -> JerkEKF:
@@ -255,15 +256,16 @@ def track_recording(
     one. `on_estimate(estimate, frame)` is called after each frame's filter update.
 
     Args:
-        refine: First refine the model's parameters on the recording (`refine.refine_parameters`
-            over its first `REFINE_SECONDS`, the prior the model's covariance), then track with them.
+        refine: First refine the model's parameters on the recording
+            (`recording_calibration.refine_on_recording` over its first `REFINE_SECONDS`, the prior
+            the model's calibration posterior), then track with them, carrying their posterior.
         consider: Carry the parameters' covariance (the model's `param_covariance`, e.g. from a
             calibrated YAML) into the filter (default: with `refine`). The smoother runs on the
             plain filter (its σ then leaves the parameters' uncertainty out).
     """
     if refine:
         head = data.head(REFINE_SECONDS)
-        model = refine_parameters(model, head.times, head.markers, **ekf_options).model
+        model = refine_on_recording(model, head.times, head.markers, **ekf_options)
     consider = refine if consider is None else consider
     filtered, ekf = filter_recording(
         model, data, None if smooth else output_hz, record=smooth, progress=progress, on_estimate=on_estimate,
