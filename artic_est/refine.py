@@ -14,18 +14,16 @@ decides, instead of biasing them unseen.
 - `refine=False` (consider): p stays at the calibrated values; only P_xx and C are updated
   (Schmidt). The q covariance is that of the filter given a model known to Σ_pp.
 - `refine=True`: p is estimated too (the augmented-state EKF), so the model keeps learning while
-  it tracks; `refine_parameters` runs it over a recording. Linearised at its moving estimate, it
-  can lock in: from a 20-frame calibration, or on the lone distal marker's length (2-5 mm of
-  drift even from the truth). The whole-recording calibration (`recording_calibration`) is the
-  consistent way to learn p from a recording; this one is for a stream.
+  a live stream is tracked. Linearised at its moving estimate, it can lock in: from a 20-frame
+  calibration, or on the lone distal marker's length (2-5 mm of drift even from the truth). On a
+  file, `recording_calibration.refine_on_recording` (the filter-likelihood fit) is the
+  consistent way to learn p from the recording; this one is for a stream.
 
 Cost: the update is dense on [q | p] (nv + P_f), in numpy: about 250 µs per index-finger frame
 (4 + 29), ~11× the plain filter's cycle.
 """
 
 from __future__ import annotations
-
-from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
@@ -194,56 +192,3 @@ class ParameterEKF(JerkEKF):
             self._q_std = np.sqrt(np.diag(self.cov)[:nv])
             estimate = estimate._replace(q_std=self._q_std.copy())
         return estimate
-
-
-@dataclass(frozen=True)
-class Refined:
-    """What `refine_parameters` found on a recording.
-
-    Attributes:
-        model: The model with the refined parameters and their covariance.
-        params: Parameters (P,).
-        covariance: Their posterior covariance (P, P).
-        passes: Passes over the recording.
-    """
-
-    model: MarkerModel
-    params: Array
-    covariance: Array
-    passes: int
-
-
-def refine_parameters(
-    model: MarkerModel,
-    times: npt.ArrayLike,
-    markers: npt.ArrayLike,
-    covariance: npt.ArrayLike | None = None,
-    passes: int = 2,
-    **options,
-) -> Refined:
-    """Estimate the model's parameters from a whole recording with the parameter-augmented filter.
-
-    Each pass runs `ParameterEKF(refine=True)` over every frame from the prior covariance; the
-    next pass starts from the previous pass's estimate (its linearisation point; the prior's
-    covariance is kept, which is wide against what a recording tells). The estimate at the end of
-    the last pass uses every frame.
-
-    Args:
-        model: Its `p` is the start; `covariance` (default `parameter_covariance(model)`) the prior's.
-        times: Frame times (T,) [s], increasing.
-        markers: Frames (T, M, 3) [m] in the model's marker order, NaN = missing.
-        passes: Passes over the recording (2: the second re-linearised at the first's estimate).
-        **options: As `JerkEKF` (e.g. `jerk_psd` tuned to the recording).
-    """
-    times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
-    prior = parameter_covariance(model) if covariance is None else np.asarray(covariance, dtype=float)
-    current, params, cov = model, model.p.copy(), prior
-    for _ in range(max(1, passes)):
-        ekf = ParameterEKF(current, prior, refine=True, **options)
-        for t, frame in zip(times, markers):
-            ekf.step(t, frame)
-        if not ekf.initialized:
-            raise TrackingError("the recording has no frame with markers: nothing to refine the model from")
-        params, cov = ekf.params, ekf.params_covariance
-        current = model.with_params(params)
-    return Refined(model.with_params(params, covariance=cov), params, cov, max(1, passes))

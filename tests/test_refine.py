@@ -234,3 +234,20 @@ def test_the_fits_likelihood_counts_a_gated_marker_as_one_at_the_gate(finger):
     (_, used, used_own), (_, gated, gated_own) = change(inside), change(outside)
     assert abs(gated - used) < 1.0
     assert used_own - gated_own > 3.0  # the filter's own log-likelihood jumps there
+
+
+def test_refine_on_the_tracked_recording_rescues_a_20_frame_calibration(finger):
+    """20 frames calibrate a subject 12 % off only roughly (here 2-6x the true model's RMSE); `track --refine`
+    (the filter-likelihood fit on the tracked recording, the calibration's posterior its prior) brings
+    every joint near the true model's accuracy with an honest σ (the benchmark, on 20 s: 1.0-1.3x)."""
+    truth = subject(finger)
+    rom, _ = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=31, params=truth)
+    result = calibrate(finger, rom.markers, frames=20)
+    trial, trial_truth = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=32, params=truth)
+    ideal, _ = score(finger.with_params(truth), trial, trial_truth)
+    rough, _ = score(result.model, trial, trial_truth)
+    refined, coverage = score(result.model, trial, trial_truth, refine=True)
+    assert np.max(rough / ideal) > 2.0  # what 20 frames leave (measured 1.9-5.5x)
+    assert np.all(refined <= 2.0 * ideal + np.radians(0.2)), np.degrees([refined, ideal, rough])  # measured 1.0-1.8x on 6 s
+    assert np.all(refined <= 0.6 * rough), np.degrees([refined, rough])
+    assert np.all((coverage >= 0.8) & (coverage <= 0.995)), coverage  # measured 0.83-0.92 on 6 s
