@@ -205,7 +205,8 @@ def _branches(model: MarkerModel) -> list[tuple[npt.NDArray[np.int64], npt.NDArr
     group of markers sharing their first moving joint (a finger: its markers and its joints)."""
     first = 6 if model.floating else 0
     moved = model.moved_by[:, first:]  # (M, nv - first)
-    joints = [model.pin_model.joints[model.pin_model.getJointId(name)] for name in model.joint_names]
+    table = model.joint_table
+    joints = [(int(i), int(n), int(k)) for i, n, k in zip(table.q_index, table.nq, table.v_index)]  # (idx_q, nq, idx_v)
     groups: dict[int, list[int]] = {}
     for i in range(model.n_markers):
         if moved[i].any():
@@ -213,7 +214,7 @@ def _branches(model: MarkerModel) -> list[tuple[npt.NDArray[np.int64], npt.NDArr
     branches = []
     for markers in groups.values():
         columns = set(np.flatnonzero(moved[markers].any(axis=0)) + first)
-        q_index = [k for j in joints if j.idx_v in columns for k in range(j.idx_q, j.idx_q + j.nq)]
+        q_index = [k for i, n, v in joints if v in columns for k in range(i, i + n)]
         branches.append((np.array(markers, dtype=np.int64), np.array(q_index, dtype=np.int64)))
     return branches
 

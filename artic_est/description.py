@@ -22,22 +22,19 @@ def describe(model: MarkerModel) -> dict[str, Any]:
         `markers` (name, link, offset_m [m], std_m: the offset's prior std [m], noise_std_m [m]) and
         `parameters` (name, value, lower, upper (None when unbounded), std, unit).
     """
-    pm = model.pin_model
+    table = model.joint_table
     joints = []
-    for name in model.joint_names:
-        joint = pm.joints[pm.getJointId(name)]
-        kind = model.config.urdf_info.joints[name].type
-        i = joint.idx_q
-        bounded = joint.nq == 1 and np.isfinite(model.lower[i])
+    for n, name in enumerate(table.names):
+        bounded = np.isfinite(table.lower[n])  # never for a continuous joint
         joints.append(
             {
                 "name": name,
-                "type": kind,
-                "idx_q": i,
-                "idx_v": joint.idx_v,
-                "lower": float(model.lower[i]) if bounded else None,
-                "upper": float(model.upper[i]) if bounded else None,
-                "unit": "m" if kind == "prismatic" else "rad",
+                "type": table.kinds[n],
+                "idx_q": int(table.q_index[n]),
+                "idx_v": int(table.v_index[n]),
+                "lower": float(table.lower[n]) if bounded else None,
+                "upper": float(table.upper[n]) if bounded else None,
+                "unit": table.units[n],
             }
         )
     markers = [

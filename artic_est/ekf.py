@@ -84,30 +84,21 @@ class History:
 
 
 def joint_limits(model: MarkerModel) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64], Array, Array]:
-    """(q index, tangent index, lower, upper) of every tracked one-coordinate joint with finite limits."""
-    rows = []
-    for name in model.joint_names:
-        joint = model.pin_model.joints[model.pin_model.getJointId(name)]
-        i = joint.idx_q
-        if joint.nq == 1 and (np.isfinite(model.lower[i]) or np.isfinite(model.upper[i])):
-            rows.append((i, joint.idx_v, model.lower[i], model.upper[i]))
-    q_index, v_index, lower, upper = (np.array(c) for c in zip(*rows)) if rows else ([],) * 4
-    return (np.asarray(q_index, np.int64), np.asarray(v_index, np.int64), np.asarray(lower, float), np.asarray(upper, float))
+    """(q index, tangent index, lower, upper) of every tracked one-coordinate joint with finite limits (fresh arrays)."""
+    table = model.joint_table
+    rows = (table.nq == 1) & (np.isfinite(table.lower) | np.isfinite(table.upper))
+    return table.q_index[rows], table.v_index[rows], table.lower[rows], table.upper[rows]
 
 
 def max_variances(model: MarkerModel) -> Array:
     """Largest variance (nv,) the filter lets each q coordinate reach: (range / 2)² for a bounded joint,
-    π² for a rotation without bounds, inf for an unbounded translation."""
+    π² for a continuous joint (`JointTable.max_variance`) and a floating base's rotation, inf for an
+    unbounded translation."""
     cap = np.full(model.nv, np.inf)
     if model.floating:
         cap[3:6] = np.pi**2
-    for name in model.joint_names:
-        joint = model.pin_model.joints[model.pin_model.getJointId(name)]
-        i, k = joint.idx_q, joint.idx_v
-        if joint.nq == 2:  # continuous
-            cap[k] = np.pi**2
-        elif np.isfinite(model.upper[i] - model.lower[i]):
-            cap[k] = (0.5 * (model.upper[i] - model.lower[i])) ** 2
+    table = model.joint_table
+    cap[table.v_index] = table.max_variance
     return cap
 
 

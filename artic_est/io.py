@@ -41,14 +41,12 @@ def angle_columns(model: MarkerModel, track: Track, degrees: bool = False) -> di
     Angles in [rad] (or [deg] with degrees), prismatic joints and base position in [m].
     """
     columns: dict[str, np.ndarray] = {"time": track.time}
-    pm = model.pin_model
+    table = model.joint_table
     values = np.array([model.joint_values(q) for q in track.q]).reshape(len(track), -1)
-    for n, name in enumerate(model.joint_names):
-        joint = pm.joints[pm.getJointId(name)]
-        angular = model.config.urdf_info.joints[name].type != "prismatic"
-        scale = np.degrees(1.0) if (degrees and angular) else 1.0
+    for n, name in enumerate(table.names):
+        scale = np.degrees(1.0) if (degrees and not table.prismatic[n]) else 1.0
         columns[name] = values[:, n] * scale
-        columns[f"{name}_std"] = track.q_std[:, joint.idx_v] * scale
+        columns[f"{name}_std"] = track.q_std[:, table.v_index[n]] * scale
     if model.floating:
         for i, name in enumerate(BASE_POSE_COLUMNS):
             columns[name] = track.q[:, i]

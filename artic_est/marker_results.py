@@ -303,8 +303,8 @@ def results_points(model: MarkerModel, track: Track, data: MarkerData) -> tuple[
     angles: list[str] = []
     scalars: list[str] = []
     columns = angle_columns(model, track, degrees=True)
-    for name in model.joint_names:
-        prismatic = model.config.urdf_info.joints[name].type == "prismatic"
+    table = model.joint_table
+    for name, prismatic in zip(table.names, table.prismatic):
         blocks.append(point(per_frame(columns[name] / M_PER_MM if prismatic else columns[name]))[:, None])
         labels.append(name)
         (scalars if prismatic else angles).append(name)

@@ -14,6 +14,7 @@ world_R_root = R_prior · exp(r)), then one length [m] per segment, then 3 offse
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.resources
 from collections.abc import Iterator
 from dataclasses import dataclass, replace
@@ -25,6 +26,7 @@ import pinocchio as pin
 
 from .config import ModelConfig, config_from_urdf, load_config
 from .errors import ConfigError
+from .joints import JointTable
 from .kernels import marker_kinematics
 
 Array = npt.NDArray[np.float64]
@@ -139,13 +141,13 @@ class MarkerModel:
         self.param_covariance = self._parameter_covariance()
         self.marker_std = np.array(config.marker_std)
         self.predict_hz = config.predict_hz
-        self.jerk_psd = self._tangent_psd()
         self.lower = model.lowerPositionLimit.copy()
         self.upper = model.upperPositionLimit.copy()
         self.lower[~np.isfinite(self.lower)] = -np.inf
         self.upper[~np.isfinite(self.upper)] = np.inf
         if self.floating:
             self.lower[:7], self.upper[:7] = -np.inf, np.inf
+        self.jerk_psd = self._tangent_psd()
 
         self.data = model.createData()
         self._placements = self._placement_view()
@@ -224,9 +226,9 @@ class MarkerModel:
         if self.floating:
             psd[:3] = self.config.jerk_psd["base_xyz"]
             psd[3:6] = self.config.jerk_psd["base_rot"]
-        for name in self.joint_names:
-            joint = self.pin_model.joints[self.pin_model.getJointId(name)]
-            psd[joint.idx_v : joint.idx_v + joint.nv] = self.config.jerk_psd[name]
+        table = self.joint_table
+        for n, name in enumerate(table.names):
+            psd[table.v_index[n] : table.v_index[n] + table.nv[n]] = self.config.jerk_psd[name]
         return psd
 
     def _placement_view(self) -> Array:
@@ -411,27 +413,35 @@ class MarkerModel:
     def random_configuration(self, rng: np.random.Generator, margin: float = 0.0) -> Array:
         """A uniform random q inside the limits (shrunk by `margin` of each range); base at its prior."""
         q = self.neutral()
-        for name in self.joint_names:
-            joint = self.pin_model.joints[self.pin_model.getJointId(name)]
-            i = joint.idx_q
-            if joint.nq == 2:  # continuous: cos, sin
+        table = self.joint_table
+        for n, i in enumerate(table.q_index):
+            if table.continuous[n]:  # cos, sin
                 angle = rng.uniform(-np.pi, np.pi)
                 q[i : i + 2] = np.cos(angle), np.sin(angle)
             else:
-                lo, hi = self.lower[i], self.upper[i]
-                span = hi - lo
+                lo, hi, span = table.lower[n], table.upper[n], table.span[n]
                 q[i] = rng.uniform(lo + margin * span, hi - margin * span)
         return q
 
     def joint_values(self, q: npt.ArrayLike) -> Array:
         """One value per tracked joint (angle [rad] or position [m]), shape (n_joints,)."""
-        q = np.asarray(q, dtype=float)
-        out = np.empty(len(self.joint_names))
-        for n, name in enumerate(self.joint_names):
-            joint = self.pin_model.joints[self.pin_model.getJointId(name)]
-            i = joint.idx_q
-            out[n] = np.arctan2(q[i + 1], q[i]) if joint.nq == 2 else q[i]
-        return out
+        return self.joint_table.values(q)
+
+    @functools.cached_property
+    def joint_table(self) -> JointTable:
+        """The tracked joints' indices, widths, kinds, units, limits and display units, built once (`joints.JointTable`)."""
+        pm, info = self.pin_model, self.config.urdf_info
+        joints = [pm.joints[pm.getJointId(name)] for name in self.joint_names]
+        return JointTable.build(
+            names=self.joint_names,
+            kinds=[info.joints[name].type for name in self.joint_names],
+            q_index=[j.idx_q for j in joints],
+            v_index=[j.idx_v for j in joints],
+            nq=[j.nq for j in joints],
+            nv=[j.nv for j in joints],
+            q_lower=self.lower,
+            q_upper=self.upper,
+        )
 
     @property
     def tangent_names(self) -> tuple[str, ...]:
@@ -441,7 +451,10 @@ class MarkerModel:
 
     def joint_tangent_index(self, name: str) -> int:
         """Index in the tangent space (nv,) of a tracked joint."""
-        return self.pin_model.joints[self.pin_model.getJointId(name)].idx_v
+        table = self.joint_table
+        if name in table.names:
+            return int(table.v_index[table.names.index(name)])
+        return self.pin_model.joints[self.pin_model.getJointId(name)].idx_v  # a floating base ('base'): 0; else IndexError
 
     def with_params(self, values: npt.ArrayLike, covariance: npt.ArrayLike | None = None, **config_changes) -> MarkerModel:
         """A new model whose initial parameters are `values` (same config otherwise).

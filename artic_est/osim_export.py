@@ -175,7 +175,7 @@ def build_osim(
     osim = import_opensim()
     if not (mass_kg > 0 and inertia_kg_m2 > 0):
         raise ArticError(f"mass {mass_kg} kg and inertia {inertia_kg_m2} kg m^2 must be positive; OpenSim needs them")
-    pm = model.pin_model
+    pm, table = model.pin_model, model.joint_table
     body_names = _body_names(model)
     _check_names(model, body_names)
     out = osim.Model()
@@ -222,9 +222,9 @@ def build_osim(
                           child, osim.Vec3(0), _vec3(osim, _euler_xyz(turn)))
             coordinate = joint.upd_coordinates(0)
             coordinate.setName(name)
-            i = pm.joints[j].idx_q
-            continuous = pm.joints[j].nq == 2
-            lower, upper = (-np.pi, np.pi) if continuous else (model.lower[i], model.upper[i])
+            row = table.index(name)
+            continuous = bool(table.continuous[row])
+            lower, upper = (-np.pi, np.pi) if continuous else (table.lower[row], table.upper[row])
             bounded = bool(np.isfinite(lower) and np.isfinite(upper))
             if bounded:
                 coordinate.setRangeMin(float(lower))

@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .errors import ArticError
+from .joints import ANGLE_DISPLAY, LENGTH_DISPLAY
 from .model import MarkerModel
 from .sources.base import atomic_output
 
@@ -114,11 +115,11 @@ def plot_units(table: AnglesTable, model: MarkerModel | None) -> tuple[Array, li
     for name in table.joints:
         prismatic = model is not None and name in model.config.urdf_info.joints and model.config.urdf_info.joints[name].type == "prismatic"
         if prismatic:
-            factor, unit = 1000.0, "mm"
+            factor, unit = LENGTH_DISPLAY
         elif table.degrees:
-            factor, unit = 1.0, "deg"
+            factor, unit = 1.0, ANGLE_DISPLAY[1]
         else:
-            factor, unit = float(np.degrees(1.0)), "deg" if model is not None else "deg (rad × 180/π)"
+            factor, unit = ANGLE_DISPLAY[0], ANGLE_DISPLAY[1] if model is not None else "deg (rad × 180/π)"
         factors.append(factor)
         units.append(unit)
     return np.array(factors), units
@@ -204,7 +205,7 @@ def plot_angles(
                 f"and the file's {list(table.joints)}; give the truth of this recording"
             )
         raw = truth_joint_values(model, truth, table.time)
-        reference = raw * np.where(np.array(units) == "mm", 1000.0, np.degrees(1.0))
+        reference = raw * model.joint_table.display_scale  # the truth's joints are the table's (checked above)
     n = len(table.joints)
     rows = n + 1 + (truth is not None)
     figure = new_figure(rows)

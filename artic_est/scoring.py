@@ -54,9 +54,9 @@ def score_track(model: MarkerModel, track: Track, errors: npt.ArrayLike, settle_
     errors = np.asarray(errors, dtype=float)
     settled = slice(settled_rows(track.time, settle_s), None)
     scores = []
+    prismatic = dict(zip(model.joint_table.names, model.joint_table.prismatic.tolist()))
     for k, name in enumerate(model.tangent_names):
-        kind = model.config.urdf_info.joints[name].type if name in model.joint_names else name
-        linear = kind == "prismatic" or name in ("base_x", "base_y", "base_z")
+        linear = prismatic.get(name, False) or name in ("base_x", "base_y", "base_z")
         e = errors[settled, k]
         rmse = float(np.sqrt(np.mean(e**2)))
         coverage = float(np.mean(np.abs(e) <= 2 * track.q_std[settled, k]))

@@ -41,8 +41,10 @@ sys.path.insert(0, str(ROOT))
 
 from artic_est.ekf import JerkEKF  # noqa: E402
 from artic_est.model import MarkerModel, plugin_config_path  # noqa: E402
+from artic_est.publish.udp import UdpPublisher  # noqa: E402
 from artic_est.sources.sim import simulate  # noqa: E402
-from artic_est.sources.udp import UdpPublisher, UdpSource, stream_markers  # noqa: E402
+from artic_est.sources.udp import UdpSource  # noqa: E402
+from artic_est.sources.udp_sender import stream_markers  # noqa: E402
 from artic_est.tracking import filter_recording, filter_source  # noqa: E402
 
 from timing import save_json  # noqa: E402
@@ -116,7 +118,7 @@ def _device(kind: str, config: str, seconds: float, rate: float, urls, go) -> No
                     time.sleep(delay)
                 sock.sendto(encode_frame(k, time.monotonic(), frame), target)
     elif kind == "lsl":
-        from artic_est.sources.lsl import stream_lsl
+        from artic_est.sources.lsl_sender import stream_lsl
 
         urls.put("lsl://name=artic-est-bench")
         stream_lsl("lsl://name=artic-est-bench", data, wait_s=30.0)  # stamped with the sender's local_clock (monotonic)

@@ -27,7 +27,10 @@ from artic_est.ekf import JerkEKF
 from artic_est.errors import MarkerDataError
 from artic_est.io import angle_columns
 from artic_est.model import MarkerModel
-from artic_est.sources.lsl import LslPublisher, LslSource, channel_layout, estimate_channel_names, parse_lsl_url, stream_lsl
+from artic_est.publish.lsl import LslPublisher, estimate_channel_names
+from artic_est.sources.lsl import LslSource, parse_lsl_url
+from artic_est.sources.lsl_channels import channel_layout
+from artic_est.sources.lsl_sender import stream_lsl
 from artic_est.sources.sim import simulate
 from artic_est.tracking import Track, filter_recording, filter_source, tracking_errors
 
@@ -389,7 +392,7 @@ def test_in_process_tracking_over_lsl(pylsl, finger: MarkerModel) -> None:
 SENDER = """
 import json, sys
 from artic_est.model import MarkerModel
-from artic_est.sources.lsl import stream_lsl
+from artic_est.sources.lsl_sender import stream_lsl
 from artic_est.sources.sim import simulate
 model = MarkerModel.from_yaml(sys.argv[1])
 data, _ = simulate(model, seconds=0.5, rate=480, noise=0.001, occlusion=0.1, seed=5)

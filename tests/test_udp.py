@@ -18,17 +18,10 @@ from artic_est.cli import main
 from artic_est.ekf import JerkEKF
 from artic_est.errors import MarkerDataError
 from artic_est.model import MarkerModel
+from artic_est.publish.udp import UdpPublisher, decode_estimate
 from artic_est.sources.sim import simulate
-from artic_est.sources.udp import (
-    MalformedDatagram,
-    UdpPublisher,
-    UdpSource,
-    decode_estimate,
-    decode_frame,
-    encode_frame,
-    parse_udp_url,
-    stream_markers,
-)
+from artic_est.sources.udp import MalformedDatagram, UdpSource, decode_frame, encode_frame, parse_udp_url
+from artic_est.sources.udp_sender import stream_markers
 from artic_est.tracking import filter_recording, filter_source, tracking_errors
 
 from conftest import INDEX_FINGER, ROOT, assert_close

@@ -14,7 +14,7 @@ def _fmt(x: float | None, scale: float = 1.0, width: int = 8, digits: int = 1) -
 
 def print_description(info: dict) -> None:
     """A readable table of `describe`'s output: limits in degrees, offsets in mm."""
-    import numpy as np
+    from ..joints import DISPLAY
 
     p = print
     p(f"model {info['name']}: {info['urdf']}")
@@ -22,7 +22,7 @@ def print_description(info: dict) -> None:
     p("")
     p(f"{'joint':<20} {'type':<11} {'lower':>8} {'upper':>8}  unit")
     for j in info["joints"]:
-        scale, unit = (1000.0, "mm") if j["unit"] == "m" else (180 / np.pi, "deg")
+        scale, unit = DISPLAY[j["unit"]]
         p(f"{j['name']:<20} {j['type']:<11} {_fmt(j['lower'], scale)} {_fmt(j['upper'], scale)}  {unit}")
     p("")
     p(f"{'marker':<16} {'link':<18} {'x mm':>7} {'y mm':>7} {'z mm':>7} {'prior std mm':>13} {'noise mm':>9}")

@@ -60,9 +60,8 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
 
 def print_track_summary(model: MarkerModel, track: Track, errors: np.ndarray | None) -> None:
     """The speed and markers used (a gating warning on stderr), then per tangent coordinate its RMSE (deg or mm) and 2σ coverage."""
-    import numpy as np
-
     from ..batch_report import track_summary_lines
+    from ..joints import DISPLAY
     from ..scoring import score_track
 
     speed, *warnings = track_summary_lines(model, track)
@@ -73,7 +72,7 @@ def print_track_summary(model: MarkerModel, track: Track, errors: np.ndarray | N
         return
     print(f"{'coordinate':<16} {'RMSE':>8} {'unit':<4} {'2σ coverage':>12}")
     for score in score_track(model, track, errors):
-        scale, unit = (1000.0, "mm") if score.linear else (np.degrees(1.0), "deg")
+        scale, unit = DISPLAY["m" if score.linear else "rad"]
         print(f"{score.name:<16} {score.rmse * scale:8.2f} {unit:<4} {score.coverage:12.3f}")
 
 
@@ -168,7 +167,8 @@ def check_live_arguments(args: argparse.Namespace) -> None:
     if args.source and args.markers:
         raise ArticError("--source and --markers: give one, a live address or a recording")
     if args.source:
-        from ..sources.live import PUBLISHERS, SOURCES, scheme
+        from ..publish.live import PUBLISHERS
+        from ..sources.live import SOURCES, scheme
 
         scheme(args.source, "--source", SOURCES)
         if args.publish:
@@ -232,7 +232,8 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
 
     from ..ekf import JerkEKF
     from ..io import write_angles
-    from ..sources.live import open_publisher, open_source
+    from ..publish.live import open_publisher
+    from ..sources.live import open_source
     from ..tracking import filter_source, make_filter
 
     stop = threading.Event()

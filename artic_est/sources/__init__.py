@@ -12,7 +12,7 @@ from ..lazy import lazy_names
 if TYPE_CHECKING:
     from .base import MarkerData, MarkerSource
     from .files import check_scale, read_markers, write_markers
-    from .live import open_publisher, open_source
+    from .live import open_source
     from .sim import SimulatedSource, Truth, read_truth, simulate, write_truth
 
 _LAZY = {  # public name -> the submodule that defines it
@@ -21,7 +21,6 @@ _LAZY = {  # public name -> the submodule that defines it
     "check_scale": "files",
     "read_markers": "files",
     "write_markers": "files",
-    "open_publisher": "live",
     "open_source": "live",
     "SimulatedSource": "sim",
     "Truth": "sim",
@@ -36,7 +35,6 @@ __all__ = [
     "SimulatedSource",
     "Truth",
     "check_scale",
-    "open_publisher",
     "open_source",
     "read_markers",
     "read_truth",

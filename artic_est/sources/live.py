@@ -1,16 +1,17 @@
-"""Live sources, publishers and simulated senders by URL: udp://, lsl://, qtm://, natnet://.
+"""Live sources and simulated senders by URL: udp://, lsl://, qtm://, natnet://.
 
 Every live source iterates (t [s], markers (M, 3) [m] in model order, NaN = missing) — or with
 `unlabelled` (t, points (K, 3)) — and has `labels`, `rate`, `url`, `counts` (with `summary()`),
 `labelled`, `close()` and a context manager. The vendor packages (pylsl, qtm-rt, natnet) are the
-`live` extra; a source whose package is missing says so in one line.
+`live` extra; a source whose package is missing says so in one line. The estimate publishers by URL
+are `artic_est.publish.live`.
 """
 
 from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Iterator, Sequence
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -18,12 +19,7 @@ import numpy.typing as npt
 from ..errors import MarkerDataError
 from .base import MarkerData
 
-if TYPE_CHECKING:
-    from ..ekf import Estimate
-    from ..model import MarkerModel
-
 SOURCES = ("udp://HOST:PORT", "lsl://name=NAME", "lsl://type=TYPE", "qtm://HOST[:PORT]", "natnet://HOST[:PORT]")
-PUBLISHERS = ("udp://HOST:PORT", "lsl://name=NAME")
 
 
 class LiveSource(Protocol):
@@ -42,16 +38,6 @@ class LiveSource(Protocol):
     def __enter__(self) -> Any: ...
 
     def __exit__(self, *exc: object) -> None: ...
-
-
-class Publisher(Protocol):
-    """What `open_publisher` returns (UdpPublisher, LslPublisher)."""
-
-    sent: int
-
-    def send(self, estimate: Estimate) -> None: ...
-
-    def close(self) -> None: ...
 
 
 def scheme(url: str, what: str, valid: Sequence[str]) -> str:
@@ -103,34 +89,23 @@ def open_source(
     return NatNetSource(url, labels, **common)
 
 
-def open_publisher(url: str, model: MarkerModel, rate: float = 0.0, time_offset: float = 0.0) -> Publisher:
-    """The estimate publisher at url (one of `PUBLISHERS`); `rate` and `time_offset` [s] are LSL's (see LslPublisher)."""
-    if scheme(url, "--publish", PUBLISHERS) == "udp":
-        from .udp import UdpPublisher
-
-        return UdpPublisher(url, model.nq, model.nv)
-    from .lsl import LslPublisher
-
-    return LslPublisher(url, model, rate=rate, time_offset=time_offset)
-
-
 def serve_recording(
     url: str, data: MarkerData, stop: threading.Event | None = None, on_listening: Callable[[str], None] | None = None, **udp: Any
 ) -> str:
     """Send a recording live, paced in real time, as the device at url would: returns one line saying what was sent.
 
     udp:// sends datagrams to a receiver (`udp` options: fmt, loss, garbage, seed; see
-    `udp.stream_markers`); lsl:// opens an outlet; qtm:// and natnet:// serve it as a simulated
+    `udp_sender.stream_markers`); lsl:// opens an outlet; qtm:// and natnet:// serve it as a simulated
     QTM or Motive that a client connects to (`on_listening(url)` once it listens).
     """
     kind = scheme(url, "--stream", SOURCES)
     if kind == "udp":
-        from .udp import stream_markers
+        from .udp_sender import stream_markers
 
         sent = stream_markers(url, data, realtime=True, stop=stop, **udp)
         return f"sent {sent.sent} of {sent.frames} frames in {sent.datagrams} datagrams: {sent.dropped} dropped, {sent.garbage} garbage"
     if kind == "lsl":
-        from .lsl import stream_lsl
+        from .lsl_sender import stream_lsl
 
         if on_listening is not None:
             on_listening(url)

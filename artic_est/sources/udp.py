@@ -1,4 +1,4 @@
-"""Live marker frames over UDP, one datagram per frame, and estimates published back over UDP.
+"""Live marker frames over UDP, one datagram per frame: the datagram protocol and the receiving source.
 
 Marker datagram, binary (little-endian)::
 
@@ -12,18 +12,6 @@ Marker datagram, binary (little-endian)::
 Marker datagram, JSON (UTF-8): ``{"seq": 12, "t": 0.025, "markers": [[x, y, z], null, ...]}``
 (in the model's order, ``null`` = missing) or by name ``{"seq": 12, "t": 0.025, "markers":
 {"m1": [x, y, z], ...}}`` (absent or ``null`` = missing; unknown names are ignored).
-
-Estimate datagram (`UdpPublisher`), binary little-endian::
-
-    0       4 bytes         magic b"AEE1"
-    4       uint32          sequence number of the estimate (0, 1, 2 ...)
-    8       float64         time of the estimate [s] (the marker frame's timestamp)
-    16      uint32          nq
-    20      uint32          nv
-    24      nq float64      q (Pinocchio's layout: see artic_est.model)
-    ..      nv float64      q_std per tangent coordinate [rad] or [m]
-    ..      float64         nis (normalised innovation squared; 0 without an update)
-    ..      uint32          markers_used
 
 `UdpSource` counts and skips, never raising: malformed datagrams (bad magic, size, JSON, marker
 count, a non-finite time or an infinite coordinate), duplicates (a sequence number already seen),
@@ -49,16 +37,13 @@ import numpy as np
 import numpy.typing as npt
 
 from ..errors import MarkerDataError
-from .base import MarkerData, check_idle_timeout
+from .base import check_idle_timeout
 from .sequence import FrameOrder
 
 Array = npt.NDArray[np.float64]
 
 FRAME_MAGIC = b"AEM1"
-ESTIMATE_MAGIC = b"AEE1"
 FRAME_HEADER = struct.Struct("<4sIdI")  # magic, seq, t [s], n_markers: 20 bytes
-ESTIMATE_HEADER = struct.Struct("<4sIdII")  # magic, seq, t [s], nq, nv: 24 bytes
-ESTIMATE_TAIL = struct.Struct("<dI")  # nis, markers_used
 MAX_DATAGRAM = 65507
 """Largest UDP payload over IPv4 [bytes]."""
 POLL_S = 0.05
@@ -319,199 +304,3 @@ class UdpSource:
                 continue
             yield used_t, (markers[~np.isnan(markers[:, 0])] if not self.labelled else markers)
             idle_since = wallclock.monotonic()  # the consumer's time (a first step compiling kernels) is not idleness
-
-
-# the sender -----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class StreamCounts:
-    """What `stream_markers` sent.
-
-    Attributes:
-        frames: Marker frames of the recording.
-        sent: Marker frames sent (frames - dropped).
-        dropped: Frames deliberately not sent (`loss`).
-        duplicated: Frames sent twice (`duplicate`).
-        reordered: Frames sent after their successor (`reorder`).
-        garbage: Malformed datagrams sent (`garbage`).
-        datagrams: Every datagram sent.
-        dropped_seqs: The sequence numbers dropped.
-    """
-
-    frames: int
-    sent: int
-    dropped: int
-    duplicated: int
-    reordered: int
-    garbage: int
-    datagrams: int
-    dropped_seqs: tuple[int, ...] = ()
-
-
-def _garbage(rng: np.random.Generator, frame: bytes, n_markers: int) -> bytes:
-    """A malformed datagram: random bytes, a truncated frame, a wrong marker count or broken JSON."""
-    kind = int(rng.integers(5))
-    if kind == 0:
-        return bytes(rng.integers(0, 256, int(rng.integers(1, 200)), dtype=np.uint8)).replace(b"AEM1", b"AEMX")
-    if kind == 1:
-        return frame[: int(rng.integers(1, len(frame)))]
-    if kind == 2:
-        return FRAME_HEADER.pack(FRAME_MAGIC, 0, 0.0, n_markers + 1) + b"\0" * 24 * (n_markers + 1)
-    if kind == 3:
-        return b'{"seq": 1, "t": 0.0, "markers": [[0, 0'
-    return json.dumps({"seq": 1, "t": 0.0, "markers": [[0.0, 0.0, 0.0]] * (n_markers + 2)}).encode()
-
-
-def stream_markers(
-    url: str,
-    data: MarkerData,
-    fmt: str = "binary",
-    realtime: bool = True,
-    loss: float = 0.0,
-    garbage: float = 0.0,
-    duplicate: float = 0.0,
-    reorder: float = 0.0,
-    seed: int = 0,
-    stop: threading.Event | None = None,
-) -> StreamCounts:
-    """Send a recording to url, one datagram per frame, paced at its timestamps (real time).
-
-    Args:
-        url: 'udp://HOST:PORT' of the receiver.
-        data: The frames (markers in the receiver's order); sequence numbers are the frame indices.
-        fmt: "binary", "json" or "json-names".
-        realtime: Pace frames at their timestamps; False sends as fast as possible.
-        loss: Probability that a frame is not sent (for tests).
-        garbage: Probability that a malformed datagram follows a frame (for tests).
-        duplicate: Probability that a frame is sent twice (for tests).
-        reorder: Probability that a frame is held and sent after the next one (for tests).
-        seed: Seed of the injections.
-        stop: Ends the stream early when set.
-    """
-    for name, p in (("loss", loss), ("garbage", garbage), ("duplicate", duplicate), ("reorder", reorder)):
-        if not 0 <= p <= 1:
-            raise MarkerDataError(f"--{name}: {p} is not a probability in [0, 1]")
-    host, port = parse_udp_url(url, "--stream")
-    rng = np.random.default_rng(seed)
-    sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
-    n_markers = data.markers.shape[1]
-    dropped: list[int] = []
-    sent = duplicated = reordered = junk = datagrams = 0
-    held: bytes | None = None
-    start = wallclock.perf_counter()
-    try:
-        for k, (t, frame) in enumerate(data):
-            if stop is not None and stop.is_set():
-                break
-            if realtime:
-                delay = start + (t - data.times[0]) - wallclock.perf_counter()
-                if delay > 0:
-                    wallclock.sleep(delay)
-            if rng.random() < loss:
-                dropped.append(k)
-                continue
-            message = encode_frame(k, t, frame, fmt, data.labels)
-            out = [message]
-            if rng.random() < duplicate:
-                out.append(message)
-                duplicated += 1
-            elif held is None and k + 1 < len(data) and rng.random() < reorder:
-                held = message  # sent after the next frame
-                reordered += 1
-                sent += 1
-                continue
-            if held is not None:
-                out.append(held)
-                held = None
-            if rng.random() < garbage:
-                out.append(_garbage(rng, message, n_markers))
-                junk += 1
-            for datagram in out:
-                sock.sendto(datagram, (host, port))
-            datagrams += len(out)
-            sent += 1
-        if held is not None:
-            sock.sendto(held, (host, port))
-            datagrams += 1
-    finally:
-        sock.close()
-    return StreamCounts(len(data), sent, len(dropped), duplicated, reordered, junk, datagrams, tuple(dropped))
-
-
-# the publisher --------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class EstimateDatagram:
-    """A decoded estimate datagram.
-
-    Attributes:
-        seq: Sequence number.
-        time: Time of the estimate [s].
-        q: Configuration (nq,).
-        q_std: Std per tangent coordinate (nv,).
-        nis: Normalised innovation squared.
-        markers_used: Markers that updated the state.
-    """
-
-    seq: int
-    time: float
-    q: Array
-    q_std: Array
-    nis: float
-    markers_used: int
-
-
-def decode_estimate(datagram: bytes) -> EstimateDatagram:
-    """Read an estimate datagram (layout in the module doc); MalformedDatagram if it is not one."""
-    if len(datagram) < ESTIMATE_HEADER.size or datagram[:4] != ESTIMATE_MAGIC:
-        raise MalformedDatagram("not an estimate datagram")
-    _, seq, t, nq, nv = ESTIMATE_HEADER.unpack_from(datagram)
-    if len(datagram) != ESTIMATE_HEADER.size + 8 * (nq + nv) + ESTIMATE_TAIL.size:
-        raise MalformedDatagram("estimate datagram of the wrong size")
-    values = np.frombuffer(datagram, dtype="<f8", count=nq + nv, offset=ESTIMATE_HEADER.size)
-    nis, used = ESTIMATE_TAIL.unpack_from(datagram, ESTIMATE_HEADER.size + 8 * (nq + nv))
-    return EstimateDatagram(seq, t, values[:nq].copy(), values[nq:].copy(), nis, used)
-
-
-class UdpPublisher:
-    """Sends each estimate as one binary datagram (layout in the module doc) to 'udp://HOST:PORT'.
-
-    `send` packs into a preallocated buffer and never blocks (a full socket buffer drops the
-    datagram and counts it in `dropped`).
-    """
-
-    def __init__(self, url: str, nq: int, nv: int) -> None:
-        self.url = url
-        self._address = parse_udp_url(url, "--publish")
-        self._socket = socket.socket(socket.AF_INET6 if ":" in self._address[0] else socket.AF_INET, socket.SOCK_DGRAM)
-        self._socket.setblocking(False)
-        self.nq, self.nv = nq, nv
-        self._buffer = bytearray(ESTIMATE_HEADER.size + 8 * (nq + nv) + ESTIMATE_TAIL.size)
-        self._values = np.frombuffer(self._buffer, dtype="<f8", count=nq + nv, offset=ESTIMATE_HEADER.size)
-        self._tail = ESTIMATE_HEADER.size + 8 * (nq + nv)
-        self.sent = 0
-        self.dropped = 0
-
-    def send(self, estimate) -> None:
-        """Send an `ekf.Estimate` (time, q, q_std, nis, used)."""
-        ESTIMATE_HEADER.pack_into(self._buffer, 0, ESTIMATE_MAGIC, self.sent & 0xFFFFFFFF, estimate.time, self.nq, self.nv)
-        self._values[: self.nq] = estimate.q
-        self._values[self.nq :] = estimate.q_std
-        ESTIMATE_TAIL.pack_into(self._buffer, self._tail, estimate.nis, int(np.count_nonzero(estimate.used)))
-        try:
-            self._socket.sendto(self._buffer, self._address)
-        except (BlockingIOError, InterruptedError):
-            self.dropped += 1
-        self.sent += 1
-
-    def close(self) -> None:
-        """Close the socket."""
-        self._socket.close()
-
-    def __enter__(self) -> UdpPublisher:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()

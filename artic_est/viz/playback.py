@@ -36,26 +36,24 @@ def sweep_configurations(model: MarkerModel, seconds_per_joint: float = 2.0, rat
 
     A joint without limits sweeps ±1 rad (±5 cm for a prismatic joint); the others stay at zero.
     """
-    pm = model.pin_model
+    table = model.joint_table
     n = max(2, int(round(seconds_per_joint * rate_hz)))
-    for name in model.joint_names:
-        joint = pm.joints[pm.getJointId(name)]
-        i = joint.idx_q
-        unit = "m" if model.config.urdf_info.joints[name].type == "prismatic" else "rad"
+    for row, name in enumerate(table.names):
+        i, unit, lower, upper = table.q_index[row], table.units[row], table.lower[row], table.upper[row]
         lo, hi = (-UNBOUNDED_SWEEP[unit], UNBOUNDED_SWEEP[unit])
-        if joint.nq == 1:
-            if np.isfinite(model.lower[i]):
-                lo = model.lower[i]
-            elif np.isfinite(model.upper[i]):
-                lo = model.upper[i] - 2 * UNBOUNDED_SWEEP[unit]
-            hi = model.upper[i] if np.isfinite(model.upper[i]) else lo + 2 * UNBOUNDED_SWEEP[unit]
+        if not table.continuous[row]:
+            if np.isfinite(lower):
+                lo = lower
+            elif np.isfinite(upper):
+                lo = upper - 2 * UNBOUNDED_SWEEP[unit]
+            hi = upper if np.isfinite(upper) else lo + 2 * UNBOUNDED_SWEEP[unit]
         start = float(np.clip(0.0, lo, hi))
         waypoints = np.array([start, hi, lo, start])
         distance = np.concatenate([[0.0], np.cumsum(np.abs(np.diff(waypoints)))])
         for s in np.union1d(np.linspace(0.0, distance[-1], n), distance):  # through the limits exactly
             value = float(np.interp(s, distance, waypoints))
             q = model.neutral()
-            if joint.nq == 2:
+            if table.continuous[row]:
                 q[i], q[i + 1] = np.cos(value), np.sin(value)
             else:
                 q[i] = value
