@@ -200,31 +200,12 @@ def _fit_labels(
     return (int(seen.sum()), -rms), matching, q
 
 
-def _branches(model: MarkerModel) -> list[tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
-    """The body's branches below the root: (their markers, the q indices of the joints that move them), one per
-    group of markers sharing their first moving joint (a finger: its markers and its joints)."""
-    first = 6 if model.floating else 0
-    moved = model.moved_by[:, first:]  # (M, nv - first)
-    table = model.joint_table
-    joints = [(int(i), int(n), int(k)) for i, n, k in zip(table.q_index, table.nq, table.v_index)]  # (idx_q, nq, idx_v)
-    groups: dict[int, list[int]] = {}
-    for i in range(model.n_markers):
-        if moved[i].any():
-            groups.setdefault(int(np.flatnonzero(moved[i])[0]), []).append(i)
-    branches = []
-    for markers in groups.values():
-        columns = set(np.flatnonzero(moved[markers].any(axis=0)) + first)
-        q_index = [k for i, n, v in joints if v in columns for k in range(i, i + n)]
-        branches.append((np.array(markers, dtype=np.int64), np.array(q_index, dtype=np.int64)))
-    return branches
-
-
 def _branch_poses(model: MarkerModel, points: Array, q0: Array, rng: np.random.Generator, radius: float) -> tuple[Array, float]:
     """q0 with each branch's joints set to the best of `BRANCH_SAMPLES` random poses for that branch alone (its markers
     matched to the nearest points), and the summed cost [m²] (a marker farther than radius [m] costs radius²): the
     branches of a hand searched one by one instead of all together."""
     q, total = q0.copy(), 0.0
-    for markers, q_index in _branches(model):
+    for markers, q_index in model.branches:
         best, best_cost = q0[q_index], np.inf
         for k in range(BRANCH_SAMPLES):
             trial = q.copy()

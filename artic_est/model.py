@@ -495,6 +495,25 @@ class MarkerModel:
         first = 6 if self.floating else 0
         return np.asarray(~self.moved_by[:, first:].any(axis=1))
 
+    @functools.cached_property
+    def branches(self) -> list[tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]]:
+        """The body's branches below the root: (their markers, the q indices of the joints that move them), one per
+        group of markers sharing their first moving joint (a finger: its markers and its joints)."""
+        first = 6 if self.floating else 0
+        moved = self.moved_by[:, first:]  # (M, nv - first)
+        table = self.joint_table
+        joints = [(int(i), int(n), int(k)) for i, n, k in zip(table.q_index, table.nq, table.v_index)]  # (idx_q, nq, idx_v)
+        groups: dict[int, list[int]] = {}
+        for i in range(self.n_markers):
+            if moved[i].any():
+                groups.setdefault(int(np.flatnonzero(moved[i])[0]), []).append(i)
+        branches = []
+        for markers in groups.values():
+            columns = set(np.flatnonzero(moved[markers].any(axis=0)) + first)
+            q_index = [k for i, n, v in joints if v in columns for k in range(i, i + n)]
+            branches.append((np.array(markers, dtype=np.int64), np.array(q_index, dtype=np.int64)))
+        return branches
+
     @property
     def size_m(self) -> float:
         """A typical size of the body [m]: the largest marker spread at the zero pose."""

@@ -42,10 +42,12 @@ class Couplings:
         rows, variance = coupling_rows(model)  # (n_c, nv), (n_c,)
         self.jacobian: Array = rows / np.sqrt(variance)[:, None]
         columns = np.flatnonzero(self.jacobian.any(axis=0))
-        joints = {j.idx_v: j for j in model.pin_model.joints[1:]}
+        table = model.joint_table
+        row_of = {int(v): n for n, v in enumerate(table.v_index)}  # tangent index -> joint row
+        joint_rows = np.array([row_of[int(k)] for k in columns], dtype=np.int64)
         self._columns = self.jacobian[:, columns]  # (n_c, n_j)
-        self._q_index = np.array([joints[k].idx_q for k in columns], dtype=np.int64)
-        self._continuous = np.array([joints[k].nq == 2 for k in columns], dtype=bool)
+        self._q_index = table.q_index[joint_rows]
+        self._continuous = table.continuous[joint_rows]
 
     def __len__(self) -> int:
         return len(self.jacobian)
@@ -67,9 +69,11 @@ def integrate_poses(model: MarkerModel, qs: Array, vs: Array) -> Array:
 
 
 def limited_joints(model: MarkerModel) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Configuration and tangent indices (L,) of the joints with finite limits (1-dof joints)."""
-    joints = [j for j in model.pin_model.joints[1:] if j.nq == 1 and j.nv == 1 and np.isfinite(model.lower[j.idx_q])]
-    return np.array([j.idx_q for j in joints], dtype=np.int64), np.array([j.idx_v for j in joints], dtype=np.int64)
+    """Configuration and tangent indices (L,) of the joints with finite limits (1-dof joints), in Pinocchio's tree order."""
+    table = model.joint_table
+    keep = (table.nq == 1) & np.isfinite(table.lower)
+    order = np.argsort(table.q_index[keep])
+    return table.q_index[keep][order], table.v_index[keep][order]
 
 
 def marker_positions(model: MarkerModel, qs: Array) -> Array:

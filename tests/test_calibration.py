@@ -10,7 +10,8 @@ import pytest
 import yaml
 
 from artic_est import cli
-from artic_est.calibration import _Preconditioned, _Problem, calibrate
+from artic_est.calibration import calibrate
+from artic_est.calibration.problem import _Preconditioned, _Problem
 from artic_est.config import CouplingConfig
 from artic_est.ekf import coupling_rows
 from artic_est.errors import CalibrationError

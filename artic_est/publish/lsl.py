@@ -33,7 +33,7 @@ def _estimate_table(model: MarkerModel) -> tuple[list[str], list[str], list[str]
         "angle_cols"/"angle" (arctan2(q[i + 1], q[i]) of a 2-coordinate joint), "std_cols"/"std"
         (a q_std coordinate); nis and markers_used are the last two channels.
     """
-    pm = model.pin_model
+    t = model.joint_table
     names: list[str] = []
     units: list[str] = []
     types: list[str] = []
@@ -46,12 +46,11 @@ def _estimate_table(model: MarkerModel) -> tuple[list[str], list[str], list[str]
         units.append(unit)
         types.append(kind)
 
-    for name in model.joint_names:
-        joint = pm.joints[pm.getJointId(name)]
-        prismatic = model.config.urdf_info.joints[name].type == "prismatic"
-        unit = "m" if prismatic else "rad"
-        add(name, unit, "JointPosition" if prismatic else "JointAngle", "angle" if joint.nq == 2 else "q", joint.idx_q)
-        add(f"{name}_std", unit, "Std", "std", joint.idx_v)
+    for n, name in enumerate(t.names):
+        unit = t.units[n]
+        prismatic = t.prismatic[n]
+        add(name, unit, "JointPosition" if prismatic else "JointAngle", "angle" if t.continuous[n] else "q", int(t.q_index[n]))
+        add(f"{name}_std", unit, "Std", "std", int(t.v_index[n]))
     if model.floating:
         from ..io import BASE_POSE_COLUMNS, BASE_STD_COLUMNS
 

@@ -13,7 +13,8 @@ if TYPE_CHECKING:
     from .base import MarkerData, MarkerSource
     from .files import check_scale, read_markers, write_markers
     from .live import open_source
-    from .sim import SimulatedSource, Truth, read_truth, simulate, write_truth
+    from .sim import SimulatedSource, simulate
+    from .sim_truth import Truth, read_truth, write_truth
 
 _LAZY = {  # public name -> the submodule that defines it
     "MarkerData": "base",
@@ -23,10 +24,10 @@ _LAZY = {  # public name -> the submodule that defines it
     "write_markers": "files",
     "open_source": "live",
     "SimulatedSource": "sim",
-    "Truth": "sim",
-    "read_truth": "sim",
+    "Truth": "sim_truth",
+    "read_truth": "sim_truth",
     "simulate": "sim",
-    "write_truth": "sim",
+    "write_truth": "sim_truth",
 }
 
 __all__ = [

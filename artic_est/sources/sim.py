@@ -19,251 +19,45 @@ revolute, prismatic and continuous joints):
 
 `Truth` keeps what was injected (`occluded`, `outliers`, `swapped` masks, the burst and swap
 events), so tests and benchmarks can check a filter against it.
+
+The motion is in `sim_motion`, `Truth` and its file in `sim_truth`; the cameras, `simulate` and
+`SimulatedSource` are here.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
-from scipy.spatial.transform import Rotation
 
 from ..errors import MarkerDataError
 from ..model import MarkerModel
-from .base import MarkerData, atomic_output
+from .base import MarkerData
+from .sim_motion import _trajectory
+from .sim_truth import TRUTH_KEYS, Truth, read_truth, truth_path, write_truth
+
+__all__ = [
+    "MAX_SIMULATION_BYTES",
+    "OUTLIER_M",
+    "SWAP_S",
+    "TRUTH_KEYS",
+    "SimulatedSource",
+    "Truth",
+    "read_truth",
+    "simulate",
+    "truth_path",
+    "write_truth",
+]
 
 Array = npt.NDArray[np.float64]
 
-MARGIN = 0.05
-"""Fraction of each joint range kept free at both ends."""
-UNBOUNDED_HALF_RANGE = {"rad": 1.0, "m": 0.05}
-"""Half-range of the motion of a joint without limits, [rad] or [m]."""
-BASE_HALF_RANGE_M = 0.03
-"""Half-range of a floating base's motion about its prior position, per axis [m]."""
-BASE_HALF_RANGE_RAD = 0.3
-"""Half-range of a floating base's Z-Y-X angles about its prior orientation [rad]."""
-SINE_WEIGHT = 0.4
-"""Share of the sinusoids in each normalised signal; the minimum-jerk reaches have the rest."""
-SINE_HZ = (0.3, 1.5)
-"""Frequency range of the sinusoids at speed 1 [Hz]."""
-REACH_S = (0.5, 1.5)
-"""Duration range of one minimum-jerk reach at speed 1 [s]."""
 SWAP_S = (0.02, 0.2)
 """Duration range of one label swap [s]."""
 OUTLIER_M = (0.02, 0.04)
 """Distance range an outlier is thrown [m]."""
-
-TRUTH_KEYS = ("time", "q", "qd", "joints", "params", "param_names", "markers_clean")
-"""Keys every truth file holds (DESIGN.md); `write_truth` adds the rest of `Truth`."""
-
-
-@dataclass(frozen=True)
-class Truth:
-    """What a simulated recording really was.
-
-    Attributes:
-        time: Timestamps of shape (T,) in [s].
-        q: Configurations of shape (T, nq) (see `artic_est.model` for the layout).
-        qd: Tangent velocities of shape (T, nv): d/dt of pin.difference(q(t), q(t + dt)) / dt.
-        qdd: Tangent accelerations of shape (T, nv), the time derivative of `qd`.
-        joints: The tracked joint names (the floating base, if any, is q[0:7] and not listed).
-        params: The true parameter vector of shape (P,) (model units: [m], [rad]).
-        param_names: The P parameter names.
-        markers_clean: Noise-free marker positions of shape (T, M, 3) in [m], by marker (never swapped).
-        labels: The M marker names.
-        occluded: Hidden samples of shape (T, M), by label (NaN in the markers).
-        outliers: Samples thrown 2-4 cm, of shape (T, M), by label.
-        swapped: Samples whose label carries another marker's position, of shape (T, M).
-        swaps: Swap events of shape (S, 4): first frame, end frame (exclusive), the two marker indices.
-        bursts: Burst events of shape (B, 2): first frame, end frame (exclusive).
-        burst_markers: The markers each burst hides, of shape (B, M).
-        settings: The arguments `simulate` was called with.
-    """
-
-    time: Array
-    q: Array
-    qd: Array
-    qdd: Array
-    joints: tuple[str, ...]
-    params: Array
-    param_names: tuple[str, ...]
-    markers_clean: Array
-    labels: tuple[str, ...] = ()
-    occluded: npt.NDArray[np.bool_] | None = None
-    outliers: npt.NDArray[np.bool_] | None = None
-    swapped: npt.NDArray[np.bool_] | None = None
-    swaps: npt.NDArray[np.int64] | None = None
-    bursts: npt.NDArray[np.int64] | None = None
-    burst_markers: npt.NDArray[np.bool_] | None = None
-    settings: dict[str, Any] = field(default_factory=dict)
-
-    def __post_init__(self) -> None:
-        n_frames, n_markers = self.markers_clean.shape[:2]
-        defaults = {
-            "occluded": np.zeros((n_frames, n_markers), bool),
-            "outliers": np.zeros((n_frames, n_markers), bool),
-            "swapped": np.zeros((n_frames, n_markers), bool),
-            "swaps": np.zeros((0, 4), np.int64),
-            "bursts": np.zeros((0, 2), np.int64),
-            "burst_markers": np.zeros((0, n_markers), bool),
-        }
-        for name, default in defaults.items():
-            value = getattr(self, name)
-            if value is not None:
-                default = np.asarray(value, dtype=default.dtype).reshape(-1, *default.shape[1:])
-            object.__setattr__(self, name, default)
-        for name in ("joints", "param_names", "labels"):
-            object.__setattr__(self, name, tuple(str(x) for x in getattr(self, name)))
-
-    @property
-    def n_outliers(self) -> int:
-        """Number of outlier samples injected."""
-        assert self.outliers is not None  # __post_init__ sets every mask and event array
-        return int(self.outliers.sum())
-
-    @property
-    def n_swaps(self) -> int:
-        """Number of label-swap events injected."""
-        assert self.swaps is not None
-        return len(self.swaps)
-
-    @property
-    def n_bursts(self) -> int:
-        """Number of occlusion bursts injected."""
-        assert self.bursts is not None
-        return len(self.bursts)
-
-    @property
-    def occlusion_ratio(self) -> float:
-        """Fraction of marker samples hidden, i.i.d. and bursts together."""
-        assert self.occluded is not None
-        return float(self.occluded.mean()) if self.occluded.size else 0.0
-
-
-# motion ---------------------------------------------------------------------------------------
-
-
-class _Signals:
-    """C smooth scalar signals s_c(t) in [-1, 1]: sinusoids plus a chain of minimum-jerk reaches."""
-
-    def __init__(self, rng: np.random.Generator, n: int, seconds: float, speed: float) -> None:
-        amplitude = rng.uniform(0.3, 1.0, (n, 3))
-        self.amplitude = SINE_WEIGHT * amplitude / amplitude.sum(axis=1, keepdims=True)  # (C, 3)
-        self.omega = 2 * np.pi * speed * rng.uniform(*SINE_HZ, (n, 3))  # (C, 3) [rad/s]
-        self.phase = rng.uniform(0, 2 * np.pi, (n, 3))
-        self.knots, self.targets = [], []
-        for _ in range(n):
-            knots = [0.0]
-            while knots[-1] <= seconds:
-                knots.append(knots[-1] + rng.uniform(*REACH_S) / speed)
-            self.knots.append(np.array(knots))
-            self.targets.append((1 - SINE_WEIGHT) * rng.uniform(-1, 1, len(knots)))
-
-    def sample(self, t: Array) -> tuple[Array, Array, Array]:
-        """Values, first and second time derivatives at times t (T,) [s], each of shape (C, T)."""
-        angle = self.omega[:, :, None] * t + self.phase[:, :, None]  # (C, 3, T)
-        a, w = self.amplitude[:, :, None], self.omega[:, :, None]
-        s = np.sum(a * np.sin(angle), axis=1)
-        sd = np.sum(a * w * np.cos(angle), axis=1)
-        sdd = -np.sum(a * w**2 * np.sin(angle), axis=1)
-        for c, (knots, targets) in enumerate(zip(self.knots, self.targets)):
-            k = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, len(knots) - 2)
-            duration = knots[k + 1] - knots[k]
-            tau = np.clip((t - knots[k]) / duration, 0.0, 1.0)
-            step = targets[k + 1] - targets[k]
-            s[c] += targets[k] + step * tau**3 * (10 - 15 * tau + 6 * tau**2)
-            sd[c] += step / duration * 30 * tau**2 * (1 - tau) ** 2
-            sdd[c] += step / duration**2 * 60 * tau * (1 - tau) * (1 - 2 * tau)
-        return s, sd, sdd
-
-
-def _joint_range(model: MarkerModel, name: str) -> tuple[float, float]:
-    """The (centre, half-range) a joint's motion covers, [rad] or [m]."""
-    joint = model.pin_model.joints[model.pin_model.getJointId(name)]
-    default = UNBOUNDED_HALF_RANGE["m" if model.config.urdf_info.joints[name].type == "prismatic" else "rad"]
-    if joint.nq == 2:  # continuous: cos, sin
-        return 0.0, default
-    lo, hi = float(model.lower[joint.idx_q]), float(model.upper[joint.idx_q])
-    if not np.isfinite(lo) and not np.isfinite(hi):
-        lo, hi = -default, default
-    elif not np.isfinite(hi):
-        hi = lo + 2 * default
-    elif not np.isfinite(lo):
-        lo = hi - 2 * default
-    span = hi - lo
-    return 0.5 * (lo + hi), 0.5 * span * (1 - 2 * MARGIN)
-
-
-def _axis_rotations(axis: int, angle: Array) -> Array:
-    """Rotations about a coordinate axis by angles (T,) [rad], shape (T, 3, 3)."""
-    out = np.zeros((len(angle), 3, 3))
-    c, s = np.cos(angle), np.sin(angle)
-    i, j = [(1, 2), (2, 0), (0, 1)][axis]
-    out[:, axis, axis] = 1.0
-    out[:, i, i], out[:, j, j] = c, c
-    out[:, i, j], out[:, j, i] = -s, s
-    return out
-
-
-def _base_motion(model: MarkerModel, s: Array, sd: Array, sdd: Array) -> tuple[Array, Array, Array]:
-    """A floating base's q[0:7] (T, 7), body twist (T, 6) and its derivative (T, 6) from 6 signals (6, T).
-
-    Position: prior + BASE_HALF_RANGE_M · s[0:3]. Orientation: R_prior · Rz(a) Ry(b) Rx(c) with
-    (a, b, c) = BASE_HALF_RANGE_RAD · s[3:6]. Body angular velocity of a product R_1 ... R_n of
-    axis rotations: ω = Σ_i B_i e_i θ̇_i with B_i = (R_{i+1} ... R_n)ᵀ, and
-    ω̇ = Σ_i (B_i e_i θ̈_i − ω_{>i} × B_i e_i θ̇_i), ω_{>i} the body velocity of R_{i+1} ... R_n.
-    Linear: v = Rᵀ ṗ, v̇ = Rᵀ p̈ − ω × v.
-    """
-    prior = model.config.base.prior
-    n = s.shape[1]
-    pos, vel, acc = (BASE_HALF_RANGE_M * x[:3].T for x in (s, sd, sdd))  # (T, 3) each
-    pos = pos + np.asarray(prior.xyz)
-    theta, theta_d, theta_dd = (BASE_HALF_RANGE_RAD * x[3:].T for x in (s, sd, sdd))
-    product = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()  # R_{i+1} ... R_n
-    omega, omega_d = np.zeros((n, 3)), np.zeros((n, 3))
-    for column, axis in reversed(list(enumerate((2, 1, 0)))):  # Rz · Ry · Rx, rightmost first
-        e = product[:, axis, :]  # B_i e_i = (R_{i+1} ... R_n)ᵀ e_axis, (T, 3)
-        omega_after = omega.copy()
-        omega += e * theta_d[:, column, None]
-        omega_d += e * theta_dd[:, column, None] - np.cross(omega_after, e * theta_d[:, column, None])
-        product = _axis_rotations(axis, theta[:, column]) @ product
-    rotation = pin.rpy.rpyToMatrix(np.asarray(prior.rpy, dtype=float)) @ product  # (T, 3, 3)
-    v = np.einsum("tji,tj->ti", rotation, vel)
-    v_d = np.einsum("tji,tj->ti", rotation, acc) - np.cross(omega, v)
-    quat = Rotation.from_matrix(rotation).as_quat()  # (T, 4) x, y, z, w
-    flips = np.cumprod(np.where(np.sum(quat[1:] * quat[:-1], axis=1) < 0, -1.0, 1.0))
-    quat[1:] *= flips[:, None]  # continuous sign
-    return np.hstack([pos, quat]), np.hstack([v, omega]), np.hstack([v_d, omega_d])
-
-
-def _trajectory(model: MarkerModel, time: Array, speed: float, rng: np.random.Generator) -> tuple[Array, Array, Array]:
-    """Smooth q (T, nq), qd (T, nv), qdd (T, nv) inside the joint limits."""
-    n_base = 6 if model.floating else 0
-    signals = _Signals(rng, n_base + len(model.joint_names), float(time[-1]), speed)
-    s, sd, sdd = signals.sample(time)  # (C, T)
-    n = len(time)
-    q = np.tile(model.neutral(), (n, 1))
-    qd, qdd = np.zeros((n, model.nv)), np.zeros((n, model.nv))
-    if model.floating:
-        q[:, :7], qd[:, :6], qdd[:, :6] = _base_motion(model, s[:6], sd[:6], sdd[:6])
-    for c, name in enumerate(model.joint_names, start=n_base):
-        joint = model.pin_model.joints[model.pin_model.getJointId(name)]
-        i, v = joint.idx_q, joint.idx_v
-        centre, half = _joint_range(model, name)
-        value = centre + half * s[c]
-        if joint.nq == 2:
-            q[:, i], q[:, i + 1] = np.cos(value), np.sin(value)
-        else:
-            q[:, i] = value
-        qd[:, v], qdd[:, v] = half * sd[c], half * sdd[c]
-    return q, qd, qdd
 
 
 # cameras --------------------------------------------------------------------------------------
@@ -455,63 +249,3 @@ class SimulatedSource:
 
     def __iter__(self) -> Iterator[tuple[float, Array]]:
         return iter(self.data)
-
-
-# truth files ----------------------------------------------------------------------------------
-
-
-def truth_path(markers_path: str | os.PathLike[str]) -> str:
-    """The truth file beside a markers file: `trial.c3d` -> `trial.truth.npz`."""
-    return os.path.splitext(os.fspath(markers_path))[0] + ".truth.npz"
-
-
-def write_truth(path: str | os.PathLike[str], truth: Truth) -> None:
-    """Write a truth NPZ: DESIGN.md's keys (`TRUTH_KEYS`) plus qdd, labels, the injection masks and events, settings (JSON)."""
-    arrays: dict[str, Any] = {  # Any: np.savez's typed allow_pickle keyword would otherwise take the **arrays
-        "time": truth.time,
-        "q": truth.q,
-        "qd": truth.qd,
-        "qdd": truth.qdd,
-        "joints": np.array(truth.joints, dtype=str),
-        "params": truth.params,
-        "param_names": np.array(truth.param_names, dtype=str),
-        "markers_clean": truth.markers_clean,
-        "labels": np.array(truth.labels, dtype=str),
-        "occluded": truth.occluded,
-        "outliers": truth.outliers,
-        "swapped": truth.swapped,
-        "swaps": truth.swaps,
-        "bursts": truth.bursts,
-        "burst_markers": truth.burst_markers,
-        "settings": np.array(json.dumps(truth.settings)),
-    }
-    with atomic_output(os.fspath(path)) as tmp, open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-
-
-def read_truth(path: str | os.PathLike[str]) -> Truth:
-    """Read a truth NPZ written by `write_truth` (or any NPZ with DESIGN.md's keys)."""
-    source = os.fspath(path)
-    try:
-        with np.load(source, allow_pickle=False) as npz:
-            content = {key: npz[key] for key in npz.files}
-    except (OSError, ValueError) as error:
-        raise MarkerDataError(f"{source}: cannot read a truth NPZ ({error})") from None
-    missing = [key for key in TRUTH_KEYS if key not in content]
-    if missing:
-        raise MarkerDataError(f"{source}: truth file lacks {missing}; it needs the keys {list(TRUTH_KEYS)}")
-    qd = np.asarray(content["qd"], dtype=float)
-    settings = json.loads(str(content["settings"])) if "settings" in content else {}
-    return Truth(
-        time=np.asarray(content["time"], dtype=float),
-        q=np.asarray(content["q"], dtype=float),
-        qd=qd,
-        qdd=np.asarray(content["qdd"], dtype=float) if "qdd" in content else np.full_like(qd, np.nan),
-        joints=tuple(content["joints"].tolist()),
-        params=np.asarray(content["params"], dtype=float),
-        param_names=tuple(content["param_names"].tolist()),
-        markers_clean=np.asarray(content["markers_clean"], dtype=float),
-        labels=tuple(content["labels"].tolist()) if "labels" in content else (),
-        settings=settings,
-        **{key: content.get(key) for key in ("occluded", "outliers", "swapped", "swaps", "bursts", "burst_markers")},
-    )

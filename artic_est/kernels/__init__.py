@@ -1,0 +1,41 @@
+"""Compiled kernels (numba) for the per-step dense algebra: explicit loops beat BLAS on tiny matrices.
+
+One module per stage, each kernel beside the ones it calls (numba compiles a call into a kernel
+imported at module level):
+
+* `kinematics`: marker positions and Jacobians from one Pinocchio pass (`MarkerModel.kinematics`).
+* `prediction`: the white-jerk transition and the covariance / state prediction.
+* `update`: the gated measurement update in information form, persistent gating.
+* `limits`: joint limits on q and the velocities at a bound.
+* `smoother`: one backward Rauch–Tung–Striebel step.
+* `assignment`: the costs and results of labelling unlabelled points.
+* `jit`: the decorator (numba's on-disk cache, in each module's __pycache__) and `compiled`.
+"""
+
+from __future__ import annotations
+
+from .assignment import FORBIDDEN, assignment_costs, missing_age, place_points
+from .jit import compiled
+from .kinematics import marker_kinematics
+from .limits import advance_euclidean, enforce_limits
+from .prediction import jerk_transition, predict_covariance, predict_state
+from .smoother import rts_step
+from .update import BLAS_MIN_NV, gated_update, persistent_gating
+
+__all__ = [
+    "BLAS_MIN_NV",
+    "FORBIDDEN",
+    "advance_euclidean",
+    "assignment_costs",
+    "compiled",
+    "enforce_limits",
+    "gated_update",
+    "jerk_transition",
+    "marker_kinematics",
+    "missing_age",
+    "persistent_gating",
+    "place_points",
+    "predict_covariance",
+    "predict_state",
+    "rts_step",
+]
