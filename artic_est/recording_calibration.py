@@ -12,17 +12,17 @@ is the marginal likelihood of the markers given p under the motion model. Maximi
 the prior) is the prediction-error method: consistent, since no pose is fitted alone — each is
 predicted from the others. Here:
 
-- start: the joint MAP on a spread-out subset (fast, near the answer) in the directions the data
-  tell; along the others (conventions: where the zero pose puts a lone marker) the input's values
-  stay, as the joint MAP drifts there (`identifiability.told_part`); the jerk model is tuned
-  there by maximum likelihood;
-- variables: the identifiable directions only, scaled by the subset's posterior std;
+- start: the joint MAP on a spread-out subset (fast, near the answer), its conventions the input's
+  (where the zero pose puts a lone marker: the joint MAP drifts there, `identifiability.told_part`
+  undoes it); the jerk model is tuned there by maximum likelihood;
+- variables: the directions the whole recording tells (`recording_information` at the start),
+  scaled by their posterior std;
 - Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of the recording, then
   all of it twice), each with the markers the filter uses at its start held (a pass with nothing
   gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
   changes it continuously) and the Jacobian by forward differences (one filter pass per direction, forked over
   up to two processes), Broyden-updated between; a step is halved until the likelihood rises.
-  The posterior is the per-frame information at the filtered poses with the prior.
+  The posterior is the recording's per-frame information at the filtered poses with the prior.
 
 Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames (the
 index finger: 27 directions, 25–30 s for 10,000 frames on 2 cores).
@@ -41,7 +41,7 @@ import numpy as np
 import numpy.typing as npt
 
 from .ekf import LOG_2PI, JerkEKF
-from .identifiability import identified_directions, prior_root
+from .identifiability import frame_information, identified_directions, prior_root
 from .model import MarkerModel
 
 if TYPE_CHECKING:
@@ -149,7 +149,8 @@ def stages(n: int) -> list[int]:
     A quarter of it first when that is long enough (cheap, and it comes near), then the whole of it
     twice: the likelihood is flat along the weakly told directions (a lone distal marker's), and
     a Jacobian carried from far stops short there — the second takes the Jacobian, the gating and
-    the whitening anew where the first stopped.
+    the whitening anew where the first stopped (`fit_recording` skips it when the first moved
+    less than the difference step in every direction).
     """
     return ([n // 4] if n // 4 >= MIN_STAGE_FRAMES else []) + [n, n]
 
@@ -253,7 +254,12 @@ def fit_recording(
     try:
         p = np.clip(model.p.copy(), lower, upper)
         steps = 0
+        whole_from = None  # where the last whole-recording stage started
         for frames in stages(len(times)):
+            if frames == len(times):
+                if whole_from is not None and np.all(np.abs(unbasis @ (p - whole_from)) < DIFFERENCE_STEP):
+                    break  # it moved less than the Jacobian's own step: a new one would be taken over the same span
+                whole_from = p.copy()
             held = passes.run(p, frames).used.copy()
             base = passes.run(p, frames, held)
             value = objective(p, base)
@@ -299,6 +305,16 @@ def filtered_poses(model: MarkerModel, times: Array, markers: Array, **options) 
     return qs, used
 
 
+def recording_information(model: MarkerModel, p: Array, times: Array, markers: Array, **options) -> tuple[Array, int]:
+    """The data's information on p (P, P) of a recording, and the frames it comes from: per frame at the filter's poses
+    (on `model` at p) and with the markers it used, the poses eliminated (`frame_information`; conservative, since the
+    motion links the frames)."""
+    at = model.with_params(p)
+    qs, used = filtered_poses(at, times, markers, **options)
+    rows = used.any(axis=1)
+    return frame_information(at, p, qs[rows], used[rows].astype(float)), int(rows.sum())
+
+
 RECORDING_START_FRAMES = 200  # spread-out frames of the joint solve that starts a whole-recording calibration
 TUNE_SECONDS = 20.0  # of the recording, what the jerk model is tuned on
 
@@ -326,7 +342,7 @@ def calibrate_recording(
 
     from .calibration import DEFAULT_MIN_RANGE_RAD, _base_prior_from_data, _check_markers, calibrate, calibrated_model
     from .errors import CalibrationError
-    from .identifiability import frame_information, identifiable_covariance
+    from .identifiability import identifiable_covariance
     from .sources.base import MarkerData
     from .tracking import tune_jerk_psd
 
@@ -347,13 +363,12 @@ def calibrate_recording(
     data = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0]))
     _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))
     psd = begin.jerk_psd * scale
-    fit = fit_recording(begin, times, markers, first.information, progress=progress, jerk_psd=psd)
-    # the posterior: per-frame information at the filtered poses (conservative), the prior of the input model
-    begin.set_params(fit.params)
-    qs, used = filtered_poses(begin, times, markers, jerk_psd=psd)
-    rows = used.any(axis=1)
+    # the directions the whole recording tells (more than the joint solve's frames: a short arc of a lone marker)
+    start_information, _ = recording_information(begin, begin.p, times, markers, jerk_psd=psd)
+    fit = fit_recording(begin, times, markers, start_information, progress=progress, jerk_psd=psd)
+    # the posterior: the recording's information at the estimate, the prior of the input model
     work = begin.with_params(fit.params)
-    information = frame_information(work, fit.params, qs[rows], used[rows].astype(float))
+    information, frames_used = recording_information(work, fit.params, times, markers, jerk_psd=psd)
     prm = begin.params
     free = np.flatnonzero(prm.std > 0)
     covariance = np.zeros_like(information)
@@ -368,7 +383,7 @@ def calibrate_recording(
         covariance=covariance,
         information=information,
         filter_covariance=filter_covariance,
-        recording_frames=int(rows.sum()),
+        recording_frames=frames_used,
         solver_s=wallclock.perf_counter() - start,
         warnings=([base_warning] if base_warning else []) + first.warnings,
     )
@@ -391,18 +406,12 @@ def refine_on_recording(model: MarkerModel, times: npt.ArrayLike, markers: npt.A
         markers: Frames (T, M, 3) [m] in the model's marker order, NaN = missing.
         **options: As `JerkEKF`.
     """
-    from .identifiability import frame_information
-
     times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
     covariance = model.param_covariance
 
-    def information_at(p: Array) -> Array:
-        at = model.with_params(p)
-        qs, used = filtered_poses(at, times, markers, **options)
-        rows = used.any(axis=1)
-        return frame_information(at, p, qs[rows], used[rows].astype(float))
-
-    fit = fit_recording(model, times, markers, information_at(model.p), progress=progress, covariance=covariance, **options)
+    start_information, _ = recording_information(model, model.p, times, markers, **options)
+    fit = fit_recording(model, times, markers, start_information, progress=progress, covariance=covariance, **options)
     root = prior_root(model, covariance)
-    posterior = root @ np.linalg.inv(np.eye(root.shape[1]) + root.T @ information_at(fit.params) @ root) @ root.T
+    information, _ = recording_information(model, fit.params, times, markers, **options)
+    posterior = root @ np.linalg.inv(np.eye(root.shape[1]) + root.T @ information @ root) @ root.T
     return model.with_params(fit.params, covariance=0.5 * (posterior + posterior.T))
