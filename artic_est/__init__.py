@@ -16,7 +16,8 @@ if TYPE_CHECKING:
     from .config import ModelConfig, load_config
     from .ekf import Estimate, JerkEKF
     from .ik import IKResult, solve_ik
-    from .model import MarkerModel, Parameters
+    from .model import MarkerModel
+    from .parameters import Parameters
     from .smoother import Smoothed, rts_smooth
     from .sources import MarkerData, read_markers, simulate, write_markers
     from .tracking import Track, track_recording
@@ -32,7 +33,7 @@ _LAZY = {  # public name -> the submodule that defines it
     "IKResult": "ik",
     "solve_ik": "ik",
     "MarkerModel": "model",
-    "Parameters": "model",
+    "Parameters": "parameters",
     "Smoothed": "smoother",
     "rts_smooth": "smoother",
     "MarkerData": "sources",

@@ -6,18 +6,15 @@ joint takes two entries, cos and sin). Velocities and Jacobian columns live in t
 (nv,): for a floating base v[0:6] is the root's twist in its LOCAL frame (linear [m], angular
 [rad]), then one coordinate per tracked joint.
 
-Parameter vector `p` (see `Parameters`): the fixed base pose (`base.x/y/z` [m] in the world and
-`base.rx/ry/rz` [rad], the rotation vector of the deviation from the prior rotation, so
-world_R_root = R_prior · exp(r)), then one length [m] per segment, then 3 offsets [m] per marker.
+Parameter vector `p` (P,): the fixed base pose, segment lengths, marker offsets (`parameters.py`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import functools
-import importlib.resources
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,56 +24,11 @@ import pinocchio as pin
 from .config import ModelConfig, config_from_urdf, load_config
 from .errors import ConfigError
 from .joints import JointTable
-from .kernels import marker_kinematics
+from .kernels import marker_kinematics, placement_view
+from .parameters import build_parameters, parameter_covariance
+from .plugins import plugin_config_path
 
 Array = npt.NDArray[np.float64]
-
-
-@dataclass(frozen=True)
-class Parameters:
-    """The calibratable parameters: names, prior means, bounds and prior stds, each of shape (P,).
-
-    `std == 0` holds a parameter at its value. Slices: `base` (6 for a fixed base, else empty),
-    `segments` (one per segment), `offsets` (3 per marker, marker order).
-    """
-
-    names: tuple[str, ...]
-    values: Array
-    lower: Array
-    upper: Array
-    std: Array
-    units: tuple[str, ...]
-    base: slice
-    segments: slice
-    offsets: slice
-
-    def __len__(self) -> int:
-        return len(self.names)
-
-    def index(self, name: str) -> int:
-        """Position of a parameter by name."""
-        return self.names.index(name)
-
-
-def _plugin_dir() -> Path:
-    """Folder holding the reference plugins: the checkout's `plugins/` or the wheel's copy."""
-    checkout = Path(__file__).resolve().parent.parent / "plugins"
-    if checkout.is_dir():
-        return checkout
-    return Path(str(importlib.resources.files("artic_est") / "_data" / "plugins"))
-
-
-def plugin_names() -> list[str]:
-    """Names of the installed reference plugins."""
-    return sorted(p.name for p in _plugin_dir().iterdir() if (p / "model.yaml").is_file())
-
-
-def plugin_config_path(name: str) -> Path:
-    """`plugins/<name>/model.yaml`, or ConfigError listing the plugins."""
-    path = _plugin_dir() / name / "model.yaml"
-    if not path.is_file():
-        raise ConfigError(f"--plugin: '{name}' is not a plugin; valid plugins: {plugin_names()}")
-    return path
 
 
 class MarkerModel:
@@ -137,8 +89,8 @@ class MarkerModel:
             [[j in model.supports[int(mj)] for mj in self._marker_joint] for j in self._segment_joint], dtype=bool
         ).reshape(len(self._segment_joint), self.n_markers)
 
-        self.params = self._build_parameters()
-        self.param_covariance = self._parameter_covariance()
+        self.params = build_parameters(config)
+        self.param_covariance = parameter_covariance(config, self.params)
         self.marker_std = np.array(config.marker_std)
         self.predict_hz = config.predict_hz
         self.lower = model.lowerPositionLimit.copy()
@@ -150,7 +102,8 @@ class MarkerModel:
         self.jerk_psd = self._tangent_psd()
 
         self.data = model.createData()
-        self._placements = self._placement_view()
+        self._placements, self._placement_refs = placement_view(self.data)  # the view, the SE3 references it keeps alive
+        self._placements_copied = self._placement_refs is None
         self._jacobian = self.data.J.reshape(6, self.nv)  # (6,) when nv == 1; a view either way
         self._positions = np.empty((self.n_markers, 3))
         self._jac = np.empty((self.n_markers, 3, self.nv))
@@ -178,48 +131,6 @@ class MarkerModel:
         """Model of a reference plugin (`plugins/<name>/model.yaml`)."""
         return cls.from_yaml(plugin_config_path(name))
 
-    def _build_parameters(self) -> Parameters:
-        cfg = self.config
-        names: list[str] = []
-        units: list[str] = []
-        values: list[float] = []
-        lower: list[float] = []
-        upper: list[float] = []
-        std: list[float] = []
-
-        def add(name: str, value: float, s: float, unit: str, lo: float = -np.inf, hi: float = np.inf) -> None:
-            names.append(name)
-            values.append(value)
-            std.append(s)
-            units.append(unit)
-            lower.append(lo)
-            upper.append(hi)
-
-        if not self.floating:
-            prior = cfg.base.prior
-            for axis, x, s in zip("xyz", prior.xyz, prior.std_xyz):
-                add(f"base.{axis}", x, s, "m")
-            for axis, s in zip("xyz", prior.std_rot):
-                add(f"base.r{axis}", 0.0, s, "rad")
-        n_base = len(names)
-        for seg in cfg.segments:
-            add(f"{seg.joint}.length", seg.init, seg.std, "m", seg.min, seg.max)
-        n_seg = len(names)
-        for marker in cfg.markers:
-            for axis, x in zip("xyz", marker.offset):
-                add(f"{marker.name}.{axis}", x, marker.std, "m")
-        return Parameters(
-            names=tuple(names),
-            values=np.array(values, dtype=float),
-            lower=np.array(lower, dtype=float),
-            upper=np.array(upper, dtype=float),
-            std=np.array(std, dtype=float),
-            units=tuple(units),
-            base=slice(0, n_base),
-            segments=slice(n_base, n_seg),
-            offsets=slice(n_seg, len(names)),
-        )
-
     def _tangent_psd(self) -> Array:
         """Jerk spectral density per tangent coordinate, shape (nv,)."""
         psd = np.empty(self.nv)
@@ -230,25 +141,6 @@ class MarkerModel:
         for n, name in enumerate(table.names):
             psd[table.v_index[n] : table.v_index[n] + table.nv[n]] = self.config.jerk_psd[name]
         return psd
-
-    def _placement_view(self) -> Array:
-        """A (n_joints, 12) array viewing data.oMi in place (column-major rotation, translation).
-
-        Pinocchio stores oMi contiguously (96 bytes per SE3); the layout is checked here and the
-        kinematics reads it with no Python call per joint. Falls back to a copy if it ever differs.
-        """
-        placements = self.data.oMi.tolist(False)
-        first = placements[0].rotation
-        addresses = [m.rotation.__array_interface__["data"][0] for m in placements]
-        translation_offset = placements[0].translation.__array_interface__["data"][0] - addresses[0]
-        contiguous = all(b - a == 96 for a, b in zip(addresses, addresses[1:]))
-        if contiguous and translation_offset == 72 and first.flags["F_CONTIGUOUS"]:
-            view = np.lib.stride_tricks.as_strided(first.reshape(-1, order="F"), shape=(len(placements), 12), strides=(96, 8))
-            self._placement_refs = placements  # keep the SE3 references alive with the view
-            self._placements_copied = False
-            return view
-        self._placements_copied = True
-        return np.empty((len(placements), 12))  # pragma: no cover - layout differs: copied in kinematics
 
     # parameters -----------------------------------------------------------------------------
 
@@ -359,7 +251,7 @@ class MarkerModel:
 
     def _param_jacobians(self, positions: Array, placements: Array) -> Array:
         """d h / d p (N, M, 3, P) of N configurations from their marker positions (N, M, 3) [m] and
-        joint placements (N, n_joints, 12) (data.oMi as `_placement_view` lays it out).
+        joint placements (N, n_joints, 12) (data.oMi as `kernels.placement_view` lays it out).
 
         A segment length moves every marker its joint supports along the segment axis in the
         world; an offset moves its marker by the rotation of the marker's link; a fixed base's
@@ -466,23 +358,6 @@ class MarkerModel:
         if covariance is not None:
             config_changes["covariance"] = (self.params.names, np.array(covariance, dtype=float))
         return MarkerModel(replace(self.config, **config_changes) if config_changes else self.config, values)
-
-    def _parameter_covariance(self) -> Array | None:
-        """The config's calibration covariance in `params.names` order (P, P): parameters it leaves out keep their prior variance."""
-        if self.config.covariance is None:
-            return None
-        names, matrix = self.config.covariance
-        index = {n: k for k, n in enumerate(self.params.names)}
-        unknown = [n for n in names if n not in index]
-        if unknown:
-            raise ConfigError(
-                f"{self.config.source}: calibration.parameter_names: '{unknown[0]}' is not a parameter of this model "
-                f"(valid: {list(self.params.names)}); re-run calibrate or delete calibration.covariance"
-            )
-        out = np.diag(self.params.std**2)
-        rows = np.array([index[n] for n in names], dtype=np.int64)
-        out[np.ix_(rows, rows)] = matrix
-        return out
 
     @property
     def moved_by(self) -> npt.NDArray[np.bool_]:

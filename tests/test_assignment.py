@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from artic_est.assignment import LabellingFilter, label_recording, match_points, search_assignment
+from artic_est.assignment import LabellingFilter, label_recording
+from artic_est.assignment_search import match_points, search_assignment
 from artic_est.ekf import JerkEKF
 from artic_est.errors import TrackingError
 from artic_est.kernels import FORBIDDEN, assignment_costs

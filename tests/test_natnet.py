@@ -14,19 +14,20 @@ import pytest
 from artic_est.errors import MarkerDataError
 from artic_est.model import MarkerModel
 from artic_est.sources.base import MarkerData
-from artic_est.sources.natnet import MarkerMap, NatNetSource, frame_points, parse_natnet_url
-from artic_est.sources.natnet_server import (
+from artic_est.sources.natnet import NatNetSource
+from artic_est.sources.natnet_markers import MarkerMap, frame_points
+from artic_est.sources.natnet_protocol import (
     LABELLED,
     NAT_CONNECT,
     NAT_REQUEST,
     NAT_RESPONSE,
     NAT_SERVERINFO,
     NAT_UNRECOGNIZED_REQUEST,
-    NatNetServer,
     encode_frame,
     encode_model_definitions,
-    serve_natnet,
+    parse_natnet_url,
 )
+from artic_est.sources.natnet_server import NatNetServer, serve_natnet
 from artic_est.sources.sim import simulate
 from artic_est.tracking import filter_recording, filter_source, tracking_errors
 

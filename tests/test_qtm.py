@@ -15,7 +15,8 @@ from artic_est.errors import MarkerDataError
 from artic_est.model import MarkerModel
 from artic_est.sources import qtm
 from artic_est.sources.base import MarkerData
-from artic_est.sources.qtm import QtmSource, parse_qtm_url
+from artic_est.sources.qtm import QtmSource
+from artic_est.sources.qtm_protocol import parse_qtm_url
 from artic_est.sources.qtm_server import QtmServer, serve_qtm
 from artic_est.sources.sim import simulate
 from artic_est.tracking import filter_recording, filter_source, tracking_errors

@@ -11,7 +11,8 @@ import numpy as np
 import numpy.typing as npt
 
 from ..identifiability import Direction, prior_decided_directions
-from ..model import MarkerModel, Parameters
+from ..model import MarkerModel
+from ..parameters import Parameters
 from .problem import _Problem
 
 Array = npt.NDArray[np.float64]

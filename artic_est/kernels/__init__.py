@@ -3,7 +3,8 @@
 One module per stage, each kernel beside the ones it calls (numba compiles a call into a kernel
 imported at module level):
 
-* `kinematics`: marker positions and Jacobians from one Pinocchio pass (`MarkerModel.kinematics`).
+* `kinematics`: marker positions and Jacobians from one Pinocchio pass (`MarkerModel.kinematics`), and
+  `placement_view`, the joint placements laid out as it reads them.
 * `prediction`: the white-jerk transition and the covariance / state prediction.
 * `update`: the gated measurement update in information form, persistent gating.
 * `limits`: joint limits on q and the velocities at a bound.
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 from .assignment import FORBIDDEN, assignment_costs, missing_age, place_points
 from .jit import compiled
-from .kinematics import marker_kinematics
+from .kinematics import marker_kinematics, placement_view
 from .limits import advance_euclidean, enforce_limits
 from .prediction import jerk_transition, predict_covariance, predict_state
 from .smoother import rts_step
@@ -35,6 +36,7 @@ __all__ = [
     "missing_age",
     "persistent_gating",
     "place_points",
+    "placement_view",
     "predict_covariance",
     "predict_state",
     "rts_step",

@@ -1,10 +1,33 @@
-"""Compiled marker kinematics: world positions and Jacobians of every marker from one Pinocchio pass."""
+"""Compiled marker kinematics: world positions and Jacobians of every marker from one Pinocchio pass.
+
+`placement_view` lays Pinocchio's joint placements out as the kernel reads them, in place.
+"""
 
 from __future__ import annotations
+
+from typing import Any
 
 import numpy as np
 
 from .jit import _jit
+
+
+def placement_view(data: Any) -> tuple[np.ndarray, list | None]:
+    """A (n_joints, 12) array viewing data.oMi in place (column-major rotation, translation), and the SE3 references
+    the view needs kept alive; (an array to copy into, None) if the layout differs.
+
+    Pinocchio stores oMi contiguously (96 bytes per SE3); the layout is checked here and the
+    kinematics reads it with no Python call per joint. Falls back to a copy if it ever differs.
+    """
+    placements = data.oMi.tolist(False)
+    first = placements[0].rotation
+    addresses = [m.rotation.__array_interface__["data"][0] for m in placements]
+    translation_offset = placements[0].translation.__array_interface__["data"][0] - addresses[0]
+    contiguous = all(b - a == 96 for a, b in zip(addresses, addresses[1:]))
+    if contiguous and translation_offset == 72 and first.flags["F_CONTIGUOUS"]:
+        view = np.lib.stride_tricks.as_strided(first.reshape(-1, order="F"), shape=(len(placements), 12), strides=(96, 8))
+        return view, placements  # keep the SE3 references alive with the view
+    return np.empty((len(placements), 12)), None  # pragma: no cover - layout differs: copied in kinematics
 
 
 @_jit

@@ -3,9 +3,10 @@
 `NatNetServer` answers what a NatNet client asks on the command port and streams the frames of a
 `MarkerData` to every connected client, so `track --source natnet://127.0.0.1` can be tried (and
 tested) without a camera system: ``artic-est simulate --stream natnet://127.0.0.1`` serves a
-simulated recording through `serve_natnet`. It speaks the NatNet wire protocol Motive speaks,
-version 4.1 (as Motive 3.1 streams) by default or 3.1 (as Motive 2.x), in unicast only: it never
-sends to a multicast group.
+simulated recording through `serve_natnet`. It speaks the NatNet wire protocol Motive speaks
+(`natnet_protocol` gives the packets), version 4.1 (as Motive 3.1 streams) by default or 3.1 (as
+Motive 2.x), in unicast only: it never sends to a multicast group. It describes one marker set,
+`set_name`, whose markers are named ``"<set_name>:<label>"`` (`prefixed`) or ``"<label>"``.
 
 Unicast, as Motive does it: a client sends NAT_CONNECT to the command port (default 1510) from
 its command socket; the server answers NAT_SERVERINFO to that address and from then on sends
@@ -14,33 +15,6 @@ data socket is bound to an ephemeral port it never announces). The frames leave 
 port (default 1511). A client stays connected while it sends anything (NAT_KEEPALIVE, which the
 `natnet` client sends after each packet it reads and at least every 0.1 s) within
 `client_timeout`; NAT_DISCONNECT removes it at once.
-
-Packets, little-endian, each ``uint16 message id, uint16 payload size [bytes], payload``:
-
-* NAT_CONNECT (0) and NAT_KEEPALIVE (10) from the client: the payload is ignored.
-* NAT_SERVERINFO (1), 279 bytes: ``char[256] application name (NUL-padded), uint8[4] server
-  (Motive) version, uint8[4] NatNet version, uint64 high-resolution clock [ticks/s] (1e9: the
-  stamps below are time.monotonic_ns()), uint16 data port, uint8 multicast (0), uint8[4]
-  multicast group (0.0.0.0)``.
-* NAT_REQUEST_MODELDEF (4) → NAT_MODELDEF (5): ``uint32 count``, per description ``uint32 type``
-  (0 = marker set), [4.1: ``uint32`` size of the description in bytes], then for a marker set
-  ``name\\0, uint32 n, n × name\\0``. The server describes one marker set, `set_name`, whose markers
-  are named ``"<set_name>:<label>"`` (`prefixed`) or ``"<label>"``.
-* NAT_FRAMEOFDATA (7), also the answer to NAT_REQUEST_FRAMEOFDATA (6) (the newest frame): ``uint32
-  frame number``; then blocks, each ``uint32 count`` [4.1: ``uint32`` size of the entries in
-  bytes] and the entries: marker sets (``name\\0, uint32 n, n × float32[3]`` [m], in the
-  description's order; a missing marker at 0, 0, 0), unlabelled ("other") markers
-  (``float32[3]``), rigid bodies (none), skeletons (none), [4.1: assets (none)], labelled markers
-  (``uint32 id, float32[3] position [m], float32 size [m], int16 flags, float32 residual [m]``;
-  id = asset id << 16 | member; the set is asset 1 and its markers members 1, 2, ... in the
-  description's order; flags 0x01 occluded, 0x02 point-cloud solved, 0x08 has a model, 0x10
-  unlabelled, whose ids are 1, 2, ... with asset 0), force plates (none), devices (none); then
-  ``uint32 timecode, uint32 subframe, float64 timestamp [s]`` (the recording's time), ``uint64``
-  mid-exposure, received and transmit stamps (time.monotonic_ns() at sending), [4.1: ``uint32``
-  precision seconds and fraction (0)], ``int16 flags`` (0), ``int32`` end of data (0).
-* NAT_REQUEST (2) → NAT_RESPONSE (3): "FrameRate" gets ``float32`` the recording's rate [Hz];
-  any other command, or any other message id, gets NAT_UNRECOGNIZED_REQUEST (100).
-* NAT_DISCONNECT (9) from the client: removes it.
 
 Streaming starts when the first client is ready and runs through the recording once, paced at its
 timestamps (`realtime`) or as fast as the server can pack (a client may then lose frames from a
@@ -66,132 +40,29 @@ import numpy.typing as npt
 
 from ..errors import MarkerDataError
 from .base import MarkerData
-from .natnet import parse_natnet_url
+from .natnet_frames import check_fits, checked_unlabelled, frame_entries
+from .natnet_protocol import (
+    HEADER,
+    NAT_CONNECT,
+    NAT_DISCONNECT,
+    NAT_KEEPALIVE,
+    NAT_REQUEST,
+    NAT_REQUEST_FRAMEOFDATA,
+    NAT_REQUEST_MODELDEF,
+    NAT_RESPONSE,
+    NAT_UNRECOGNIZED_REQUEST,
+    check_version,
+    encode_frame,
+    encode_model_definitions,
+    encode_packet,
+    encode_server_info,
+    parse_natnet_url,
+)
 
-Array = npt.NDArray[np.float64]
-
-NAT_CONNECT = 0
-NAT_SERVERINFO = 1
-NAT_REQUEST = 2
-NAT_RESPONSE = 3
-NAT_REQUEST_MODELDEF = 4
-NAT_MODELDEF = 5
-NAT_REQUEST_FRAMEOFDATA = 6
-NAT_FRAMEOFDATA = 7
-NAT_MESSAGESTRING = 8
-NAT_DISCONNECT = 9
-NAT_KEEPALIVE = 10
-NAT_UNRECOGNIZED_REQUEST = 100
-
-NATNET_VERSIONS = {(4, 1): (3, 1, 0, 0), (3, 1): (2, 3, 0, 0)}
-"""The NatNet versions served, each with the Motive version it comes with."""
-APPLICATION_NAME = "artic-est simulated Motive"
-CLOCK_HZ = 1_000_000_000
-"""Ticks per second of the frame stamps (time.monotonic_ns())."""
-MARKER_SIZE_M = 0.0127
-"""Diameter of the simulated markers [m] (a half-inch marker)."""
-RESIDUAL_M = 0.0003
-"""Residual streamed for every visible labelled marker [m]."""
-VISIBLE = 0x02 | 0x08
-"""Labelled-marker flags of a visible marker of an asset: point-cloud solved, has a model."""
-OCCLUDED = 0x01 | 0x08
-"""Labelled-marker flags of an occluded marker of an asset."""
-UNLABELLED = 0x02 | 0x10
-"""Labelled-marker flags of an unlabelled marker: point-cloud solved, unlabelled."""
-ASSET_ID = 1
-"""Asset id of the served marker set (the high 16 bits of its labelled markers' ids)."""
-MAX_PAYLOAD = 65503
-"""Largest NatNet payload that fits one UDP datagram with its 4-byte header [bytes]."""
 READY_S = 1.0
 """A client gets frames from its first NAT_REQUEST_MODELDEF on, or this long after its NAT_CONNECT [s]."""
 POLL_S = 0.05
 """How often the server's threads check for close() [s]."""
-
-HEADER = struct.Struct("<HH")
-LABELLED = np.dtype([("id", "<u4"), ("pos", "<f4", (3,)), ("size", "<f4"), ("flags", "<i2"), ("residual", "<f4")])
-"""One labelled marker on the wire: 26 bytes, packed."""
-SUFFIX_3 = struct.Struct("<IIdQQQ")  # timecode, subframe, timestamp [s], three stamps [ticks]
-TAIL = struct.Struct("<hi")  # frame flags, end of data
-
-
-def _packet(message_id: int, payload: bytes = b"") -> bytes:
-    return HEADER.pack(message_id, len(payload)) + payload
-
-
-def _block(count: int, body: bytes, sized: bool) -> bytes:
-    """One counted block of a frame or of the model definitions; NatNet 4.1 adds its size in bytes."""
-    return struct.pack("<II", count, len(body)) + body if sized else struct.pack("<I", count) + body
-
-
-def _check_version(version: tuple[int, int]) -> tuple[int, int]:
-    version = (int(version[0]), int(version[1]))
-    if version not in NATNET_VERSIONS:
-        raise MarkerDataError(f"natnet_version: {version} is not served; give one of {sorted(NATNET_VERSIONS)}")
-    return version
-
-
-def encode_server_info(data_port: int, version: tuple[int, int] = (4, 1), name: str = APPLICATION_NAME) -> bytes:
-    """The NAT_SERVERINFO packet (layout in the module doc)."""
-    version = _check_version(version)
-    payload = name.encode("utf-8")[:255].ljust(256, b"\0") + bytes(NATNET_VERSIONS[version]) + bytes((*version, 0, 0))
-    return _packet(NAT_SERVERINFO, payload + struct.pack("<QHB4s", CLOCK_HZ, data_port, 0, bytes(4)))
-
-
-def encode_model_definitions(marker_sets: dict[str, list[str]], version: tuple[int, int] = (4, 1)) -> bytes:
-    """The NAT_MODELDEF packet describing `marker_sets` ({set name: marker names in order})."""
-    sized = _check_version(version) >= (4, 1)
-    body = b""
-    for name, markers in marker_sets.items():
-        description = name.encode() + b"\0" + struct.pack("<I", len(markers)) + b"".join(m.encode() + b"\0" for m in markers)
-        body += struct.pack("<I", 0) + (struct.pack("<I", len(description)) if sized else b"") + description
-    return _packet(NAT_MODELDEF, struct.pack("<I", len(marker_sets)) + body)
-
-
-def encode_frame(
-    frame_number: int,
-    timestamp: float,
-    marker_sets: dict[str, Array],
-    labelled: np.ndarray,
-    unlabelled: Array,
-    version: tuple[int, int] = (4, 1),
-    stamp: int = 0,
-) -> bytes:
-    """A NAT_FRAMEOFDATA packet (layout in the module doc).
-
-    Args:
-        frame_number: The frame's number (uint32).
-        timestamp: The frame's time [s].
-        marker_sets: {set name: positions (n, 3) [m]}, in the description's order; NaN is sent as 0, 0, 0.
-        labelled: The labelled-marker list, an array of dtype `LABELLED`.
-        unlabelled: The legacy unlabelled ("other") markers (K, 3) [m].
-        version: The NatNet version (major, minor).
-        stamp: The mid-exposure, received and transmit stamps [ticks of CLOCK_HZ].
-    """
-    sized = _check_version(version) >= (4, 1)
-    sets = b"".join(
-        name.encode() + b"\0" + struct.pack("<I", len(p)) + np.nan_to_num(p, nan=0.0).astype("<f4").tobytes()
-        for name, p in marker_sets.items()
-    )
-    empty = _block(0, b"", sized)
-    payload = b"".join(
-        (
-            struct.pack("<I", frame_number & 0xFFFFFFFF),
-            _block(len(marker_sets), sets, sized),
-            _block(len(unlabelled), np.asarray(unlabelled, dtype="<f4").tobytes(), sized),
-            empty,  # rigid bodies
-            empty,  # skeletons
-            empty if sized else b"",  # assets (4.1)
-            _block(len(labelled), np.asarray(labelled, dtype=LABELLED).tobytes(), sized),
-            empty,  # force plates
-            empty,  # devices
-            SUFFIX_3.pack(0, 0, float(timestamp), stamp, stamp, stamp),
-            struct.pack("<II", 0, 0) if version >= (4, 0) else b"",  # precision timestamp (4.x)
-            TAIL.pack(0, 0),
-        )
-    )
-    if len(payload) > MAX_PAYLOAD:
-        raise MarkerDataError(f"NatNet frame {frame_number}: {len(payload)} bytes do not fit one packet ({MAX_PAYLOAD}); stream fewer")
-    return _packet(NAT_FRAMEOFDATA, payload)
 
 
 @dataclass(frozen=True)
@@ -216,7 +87,7 @@ class NatNetServeCounts:
 
 
 class NatNetServer:
-    """A simulated Motive streaming `data` over NatNet in unicast (protocol in the module doc).
+    """A simulated Motive streaming `data` over NatNet in unicast (protocol in `natnet_protocol`).
 
     Use as a context manager, or start() and close(). Threads: one answers the command port, one
     streams the frames.
@@ -270,22 +141,14 @@ class NatNetServer:
         self.host = host
         self.realtime = realtime
         self.set_name = set_name
-        self.version = _check_version(natnet_version)
+        self.version = check_version(natnet_version)
         self.labelled = labelled
         self.stream_marker_sets = marker_sets
         self.loss = float(loss)
         self.client_timeout = float(client_timeout)
         self.names = [f"{set_name}:{label}" if prefixed else label for label in data.labels]
-        self.unlabelled: Array | None = None
-        if unlabelled is not None:
-            extra = np.asarray(unlabelled, dtype=float)
-            if extra.ndim != 3 or extra.shape[0] != len(data) or extra.shape[2] != 3:
-                raise MarkerDataError(f"unlabelled: shape {extra.shape} is not (T={len(data)}, K, 3)")
-            self.unlabelled = extra
-        n_points = self.data.markers.shape[1] + (0 if self.unlabelled is None else self.unlabelled.shape[1])
-        worst = 256 + len(set_name) + sum(len(n.encode()) + 1 for n in self.names) + n_points * (2 * 12 + LABELLED.itemsize)
-        if worst > MAX_PAYLOAD:
-            raise MarkerDataError(f"NatNetServer: {n_points} markers may not fit one NatNet packet ({MAX_PAYLOAD} bytes); stream fewer")
+        self.unlabelled = None if unlabelled is None else checked_unlabelled(unlabelled, len(data))
+        check_fits(set_name, self.names, self.data.markers.shape[1] + (0 if self.unlabelled is None else self.unlabelled.shape[1]))
         self._loss_rng, self._order_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
         self._requested_ports = (command_port, data_port)
         self._command: socket.socket | None = None
@@ -420,7 +283,7 @@ class NatNetServer:
     def _reply(self, message: bytes, address: tuple[str, int]) -> bytes | None:
         """The answer to one client message (None = no answer); refreshes and drops clients."""
         if len(message) < HEADER.size:
-            return _packet(NAT_UNRECOGNIZED_REQUEST)
+            return encode_packet(NAT_UNRECOGNIZED_REQUEST)
         message_id, _ = HEADER.unpack_from(message)
         now = wallclock.monotonic()
         with self._lock:
@@ -442,8 +305,8 @@ class NatNetServer:
         if message_id == NAT_REQUEST:
             command = message[HEADER.size :].split(b"\0", 1)[0].decode("utf-8", "replace").strip()
             if command == "FrameRate":
-                return _packet(NAT_RESPONSE, struct.pack("<f", self.data.rate))
-        return _packet(NAT_UNRECOGNIZED_REQUEST)
+                return encode_packet(NAT_RESPONSE, struct.pack("<f", self.data.rate))
+        return encode_packet(NAT_UNRECOGNIZED_REQUEST)
 
     def _live_clients(self) -> list[tuple[str, int]]:
         """The connected clients ready for frames, after dropping those silent for client_timeout."""
@@ -458,27 +321,10 @@ class NatNetServer:
 
     def frame_packet(self, k: int, stamp: int = 0) -> bytes:
         """The NAT_FRAMEOFDATA packet of frame k of the recording."""
-        markers = self.data.markers[k]  # (M, 3)
-        visible = ~np.isnan(markers).any(axis=1)
-        extra = np.empty((0, 3)) if self.unlabelled is None else self.unlabelled[k][~np.isnan(self.unlabelled[k]).any(axis=1)]
-        named = np.zeros(len(markers) if self.labelled else 0, dtype=LABELLED)
-        if self.labelled:
-            sets = {self.set_name: markers} if self.stream_marker_sets else {}
-            named["id"] = (ASSET_ID << 16) | np.arange(1, len(markers) + 1)
-            named["pos"] = np.where(visible[:, None], markers, 0.0)
-            named["flags"] = np.where(visible, VISIBLE, OCCLUDED)
-            named["residual"] = np.where(visible, RESIDUAL_M, 0.0)
-            points = extra
-        else:
-            sets = {}
-            points = np.concatenate([markers[visible], extra])
-            points = points[self._order_rng.permutation(len(points))]
-        loose = np.zeros(len(points), dtype=LABELLED)
-        loose["id"] = np.arange(1, len(points) + 1)
-        loose["pos"] = points
-        loose["flags"] = UNLABELLED
-        named["size"] = loose["size"] = MARKER_SIZE_M
-        return encode_frame(k, float(self.data.times[k]), sets, np.concatenate([named, loose]), points, self.version, stamp)
+        extra = None if self.unlabelled is None else self.unlabelled[k]
+        markers, order = self.data.markers[k], self._order_rng
+        sets, listed, points = frame_entries(markers, extra, self.set_name, self.labelled, self.stream_marker_sets, order)
+        return encode_frame(k, float(self.data.times[k]), sets, listed, points, self.version, stamp)
 
     def _stream(self) -> None:
         sock, times = self._data, self.data.times

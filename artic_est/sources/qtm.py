@@ -20,7 +20,7 @@ thread (a plain synchronous `for t, markers in source:`) takes from. A source is
 the iteration ends (the stream ended, `stop`, `seconds`, `timeout`, or a `break`) the source closes:
 StreamFrames Stop, disconnect, the thread joined.
 
-`artic_est.sources.qtm_server.QtmServer` is a simulated QTM that speaks the same protocol.
+`artic_est.sources.qtm_server.QtmServer` is a simulated QTM that speaks the same protocol (`qtm_protocol`).
 """
 
 from __future__ import annotations
@@ -45,41 +45,14 @@ import numpy.typing as npt
 
 from ..errors import MarkerDataError
 from .base import check_idle_timeout, label_columns
+from .qtm_protocol import COMPONENT_HEADER, LABELLED_ROW, MARKER_COUNT, RT_VERSION, UNLABELLED_ROW, parse_qtm_url
 
 Array = npt.NDArray[np.float64]
 
-DEFAULT_PORT = 22223
-"""QTM's RT port for little-endian TCP clients."""
-RT_VERSION = "1.25"
-"""The RT protocol version asked for (qtm-rt's default)."""
 POLL_S = 0.05
 """How often a waiting iteration checks `stop`, `seconds` and `timeout` [s]."""
 END_EVENTS = frozenset({"EventConnectionClosed", "EventCaptureStopped", "EventRTfromFileStopped", "EventQTMShuttingDown"})
 """QTM events that end the stream: the measurement (or RT from file) stopped, or QTM is closing."""
-
-COMPONENT_HEADER = struct.Struct("<II")  # size [bytes, header included], type
-MARKER_COUNT = struct.Struct("<IHH")  # marker count, 2D drop rate, 2D out-of-sync rate
-LABELLED_ROW = np.dtype("<f4")  # 3D: x, y, z [mm] per label
-UNLABELLED_ROW = np.dtype([("xyz", "<f4", (3,)), ("id", "<u4")])  # 3DNoLabels: x, y, z [mm], id
-
-
-def parse_qtm_url(url: str, what: str = "--source") -> tuple[str, int]:
-    """(host, port) of 'qtm://HOST[:PORT]' (port 22223 by default; IPv6 in brackets), or a one-line MarkerDataError."""
-    prefix = "qtm://"
-    rest = url[len(prefix) :] if url.startswith(prefix) else ""
-    host, port_text = rest, str(DEFAULT_PORT)
-    if rest.startswith("["):
-        end = rest.find("]")
-        host, tail = (rest[1:end], rest[end + 1 :]) if end > 0 else ("", "")
-        if tail:
-            port_text = tail[1:] if tail.startswith(":") else ""
-    elif ":" in rest:
-        host, _, port_text = rest.partition(":")
-    if not host or "/" in host or ":" in host and not rest.startswith("[") or not port_text.isdigit() or int(port_text) > 65535:
-        raise MarkerDataError(
-            f"{what}: {url!r} is not a QTM address; write qtm://HOST[:PORT] (port {DEFAULT_PORT} by default), e.g. qtm://127.0.0.1"
-        )
-    return host, int(port_text)
 
 
 @dataclass

@@ -7,10 +7,8 @@ RT SDK), so that live tracking can be tried, and tested, without a Qualisys syst
     artic-est track --config model.yaml --source qtm://127.0.0.1             # in another shell
 
 What it implements of the RT protocol, version 1.25 (1.8 to 1.25 accepted, same formats), little-endian
-over TCP (QTM's little-endian port is 22223). Every packet starts with an 8-byte header, uint32 size
-(of the whole packet, header included) and uint32 type: 0 Error, 1 Command, 2 XML, 3 Data, 4
-NoMoreData, 6 Event. Error, Command and XML bodies are ASCII text ending in NUL; an Event body is one
-byte (the event number); NoMoreData has none. Commands are case-insensitive::
+over TCP (QTM's little-endian port is 22223), in packets framed as `qtm_protocol` says; a client's
+connection is a `qtm_session.ClientSession`. Commands are case-insensitive::
 
     (on connect)          -> Command "QTM RT Interface connected"
     Version 1.xx          -> Command "Version set to 1.xx", or Error "Version NOT supported"
@@ -48,74 +46,23 @@ sends no Version command gets the 1.25 formats too (a real QTM would speak versi
 
 from __future__ import annotations
 
-import contextlib
 import socket
-import struct
 import threading
 import time as wallclock
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from xml.sax.saxutils import escape
 
 import numpy as np
 
 from ..errors import MarkerDataError
 from .base import MarkerData
-from .qtm import parse_qtm_url
-
-RT_VERSION = "1.25"
-"""The RT protocol version whose formats the server speaks (qtm-rt's default)."""
-OLDEST_MINOR = 8
-"""Oldest RT protocol version accepted: 1.8 (qtm-rt's oldest)."""
-
-PACKET_ERROR, PACKET_COMMAND, PACKET_XML, PACKET_DATA, PACKET_NO_MORE_DATA, PACKET_EVENT = 0, 1, 2, 3, 4, 6
-EVENT_CONNECTED, EVENT_RT_FROM_FILE_STOPPED = 1, 9
-WELCOME = "QTM RT Interface connected"
-
-HEADER = struct.Struct("<II")  # size [bytes, header included], type
-DATA_HEADER = struct.Struct("<qII")  # timestamp [µs], frame number, component count
-COMPONENT_HEADER = struct.Struct("<II")  # size [bytes, header included], type
-MARKER_COUNT = struct.Struct("<IHH")  # marker count, 2D drop rate, 2D out-of-sync rate
-
-COMPONENTS = {"3d": 1, "3dnolabels": 2, "3dres": 9, "3dnolabelsres": 10}
-"""The 3D components served: name in StreamFrames -> component type."""
-UNSUPPORTED = {"takecontrol", "releasecontrol", "new", "close", "start", "stop", "load", "save", "loadproject",
-               "trig", "setqtmevent", "event", "calibrate", "getcapturec3d", "getcaptureqtm", "led", "quit"}  # fmt: skip
-"""QTM commands the simulation answers with "not supported" rather than "Parse error"."""
+from .qtm_protocol import COMPONENT_HEADER, DATA_HEADER, MARKER_COUNT, PACKET_DATA, RT_VERSION, packet, parse_qtm_url
+from .qtm_session import ClientSession, ServedStream
 
 POLL_S = 0.05
-"""How often waiting threads check for close() [s]."""
+"""How often the server's threads check for close() [s]."""
 LINGER_S = 2.0
 """serve_qtm: how long the client may stay connected after its stream has played out [s]."""
-MAX_PACKET = 1 << 20
-"""Largest command packet accepted from a client [bytes]; larger ones end the connection."""
-
-
-def packet(kind: int, body: bytes = b"") -> bytes:
-    """An RT packet: the 8-byte header (size, type) then the body."""
-    return HEADER.pack(HEADER.size + len(body), kind) + body
-
-
-def text_packet(kind: int, text: str) -> bytes:
-    """An Error, Command or XML packet: the text, NUL-terminated."""
-    return packet(kind, text.encode("ascii", "xmlcharrefreplace") + b"\0")
-
-
-@dataclass
-class ServedStream:
-    """One StreamFrames of one client (mutable, updated while it plays).
-
-    Attributes:
-        frames: Frames in the recording.
-        sent: Data packets sent.
-        dropped: Frame indices deliberately not sent (`loss`), or skipped by a frequency divisor.
-        ended: The recording played to its end (False when the client stopped it or left).
-    """
-
-    frames: int
-    sent: int = 0
-    dropped: list[int] = field(default_factory=list)
-    ended: bool = False
 
 
 class QtmServer:
@@ -162,7 +109,7 @@ class QtmServer:
         self._timestamps_us = np.round(data.times * 1e6).astype(np.int64)  # (T,)
         self._listener: socket.socket | None = None
         self._threads: list[threading.Thread] = []
-        self._clients: set[_Client] = set()
+        self._clients: set[ClientSession] = set()
         self._lock = threading.Lock()
         self._closed = threading.Event()
 
@@ -232,12 +179,12 @@ class QtmServer:
                 return
             sock.settimeout(None)
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # one packet per frame, sent at once
-            client = _Client(self, sock)
+            client = ClientSession(self, sock)
             with self._lock:
                 self._clients.add(client)
             self._spawn(client.serve, "qtm-server client")
 
-    def _forget(self, client: _Client) -> None:
+    def _forget(self, client: ClientSession) -> None:
         with self._lock:
             self._clients.discard(client)
 
@@ -288,164 +235,6 @@ class QtmServer:
             body = MARKER_COUNT.pack(count, 0, 0) + points
             bodies.append(COMPONENT_HEADER.pack(COMPONENT_HEADER.size + len(body), kind) + body)
         return packet(PACKET_DATA, DATA_HEADER.pack(timestamp, k + 1, len(bodies)) + b"".join(bodies))
-
-
-class _Client:
-    """One connection: a thread reading commands, and one streaming frames while asked to."""
-
-    def __init__(self, server: QtmServer, sock: socket.socket) -> None:
-        self.server, self.sock = server, sock
-        self.version = RT_VERSION
-        self.position = 0  # the frame the stream is at
-        self.played_out = False
-        self._send_lock = threading.Lock()
-        self._stream_stop = threading.Event()
-        self._streamer: threading.Thread | None = None
-
-    def send(self, data: bytes) -> None:
-        with self._send_lock:
-            self.sock.sendall(data)
-
-    def hang_up(self) -> None:
-        self._stream_stop.set()
-        with contextlib.suppress(OSError):
-            self.sock.shutdown(socket.SHUT_RDWR)
-
-    def serve(self) -> None:
-        buffer = b""
-        try:
-            self.send(text_packet(PACKET_COMMAND, WELCOME))
-            while not self.server._closed.is_set():
-                chunk = self.sock.recv(65536)
-                if not chunk:
-                    break
-                buffer += chunk
-                while len(buffer) >= HEADER.size:
-                    size, kind = HEADER.unpack_from(buffer)
-                    if size < HEADER.size or size > MAX_PACKET:
-                        return
-                    if len(buffer) < size:
-                        break
-                    body, buffer = buffer[HEADER.size : size], buffer[size:]
-                    self.handle(kind, body.rstrip(b"\0").decode("ascii", "replace").strip())
-        except OSError:
-            pass
-        finally:
-            self.stop_stream()
-            self.server._forget(self)
-            with contextlib.suppress(OSError):
-                self.sock.close()
-
-    def handle(self, kind: int, text: str) -> None:
-        """Answer one packet from the client."""
-        if kind == PACKET_XML:
-            self.send(text_packet(PACKET_ERROR, "Setting parameters is not supported by the simulated QTM"))
-            return
-        if kind != PACKET_COMMAND:
-            self.send(text_packet(PACKET_ERROR, "Parse error"))
-            return
-        words = text.split()
-        command = words[0].lower() if words else ""
-        args = words[1:]
-        if command == "version":
-            major, _, minor = (args[0] if args else "").partition(".")
-            if major == "1" and minor.isdigit() and OLDEST_MINOR <= int(minor) <= int(RT_VERSION.split(".")[1]):
-                self.version = f"1.{int(minor)}"
-                self.send(text_packet(PACKET_COMMAND, f"Version set to {self.version}"))
-            else:
-                self.send(text_packet(PACKET_ERROR, "Version NOT supported"))
-        elif command == "qtmversion":
-            self.send(text_packet(PACKET_COMMAND, "QTM Version is artic-est simulated QTM (RT protocol 1.25)"))
-        elif command == "byteorder":
-            self.send(text_packet(PACKET_COMMAND, "Byte order is little endian"))
-        elif command == "getstate":
-            self.send(packet(PACKET_EVENT, bytes([EVENT_RT_FROM_FILE_STOPPED if self.played_out else EVENT_CONNECTED])))
-        elif command == "getparameters":
-            self.send(text_packet(PACKET_XML, self.server.parameters_xml(args, self.version)))
-        elif command == "getcurrentframe":
-            components = self.components(args)
-            if components is not None:
-                if self.played_out or self.position >= len(self.server.data):
-                    self.send(packet(PACKET_NO_MORE_DATA))
-                else:
-                    self.send(self.server.data_packet(self.position, components))
-        elif command == "streamframes":
-            self.stream_command(args)
-        elif command in UNSUPPORTED:
-            self.send(text_packet(PACKET_ERROR, f"{words[0]} is not supported by the simulated QTM"))
-        else:
-            self.send(text_packet(PACKET_ERROR, "Parse error"))
-
-    def components(self, names: list[str]) -> list[int] | None:
-        """Component types of the names asked, or None after sending an Error."""
-        unknown = [n for n in names if n.lower() not in COMPONENTS]
-        if not names or unknown:
-            served = ", ".join(COMPONENTS)
-            message = f"{', '.join(unknown)} not supported by the simulated QTM (it serves {served})" if unknown else "Parse error"
-            self.send(text_packet(PACKET_ERROR, message))
-            return None
-        return [COMPONENTS[n.lower()] for n in names]
-
-    def stream_command(self, args: list[str]) -> None:
-        """StreamFrames: Stop, or a rate and components."""
-        rate = args[0].lower() if args else ""
-        if rate == "stop":
-            self.stop_stream()
-            return
-        divisor = 1
-        kind, _, value = rate.partition(":")
-        if kind in ("frequency", "frequencydivisor") and value.isdigit() and int(value) > 0:
-            divisor = int(value) if kind == "frequencydivisor" else max(1, round(self.server.data.rate / int(value)))
-        elif rate != "allframes":
-            self.send(text_packet(PACKET_ERROR, "Parse error"))
-            return
-        if any(a.lower().startswith("udp") for a in args[1:]):
-            self.send(text_packet(PACKET_ERROR, "UDP streaming is not supported by the simulated QTM; stream over TCP"))
-            return
-        components = self.components(args[1:])
-        if components is None:
-            return
-        self.stop_stream()
-        self._stream_stop = threading.Event()
-        stats = ServedStream(len(self.server.data))
-        with self.server._lock:
-            self.server.streams.append(stats)
-        self._streamer = self.server._spawn(self.stream, "qtm-server stream", components, divisor, stats, self._stream_stop)
-
-    def stop_stream(self) -> None:
-        self._stream_stop.set()
-        streamer = self._streamer
-        if streamer is not None and streamer is not threading.current_thread():
-            streamer.join(timeout=5)
-        self._streamer = None
-
-    def stream(self, components: list[int], divisor: int, stats: ServedStream, stop: threading.Event) -> None:
-        server = self.server
-        times = server.data.times
-        loss_rng = np.random.default_rng(server.seed)
-        shuffle_rng = np.random.default_rng([server.seed, 1])
-        self.played_out = False
-        start = wallclock.perf_counter()
-        try:
-            for k in range(len(times)):
-                self.position = k
-                if server.realtime:
-                    delay = start + (times[k] - times[0]) - wallclock.perf_counter()
-                    if delay > 0 and stop.wait(delay):
-                        return
-                if stop.is_set():
-                    return
-                if k % divisor or (server.loss > 0 and loss_rng.random() < server.loss):
-                    stats.dropped.append(k)
-                    continue
-                self.send(server.data_packet(k, components, shuffle_rng))
-                stats.sent += 1
-            self.position = len(times)
-            self.played_out = stats.ended = True
-            self.send(packet(PACKET_EVENT, bytes([EVENT_RT_FROM_FILE_STOPPED])) + packet(PACKET_NO_MORE_DATA))
-            server.ended.set()
-        except OSError:  # the client left
-            return
 
 
 def serve_qtm(

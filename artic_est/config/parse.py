@@ -1,225 +1,39 @@
-"""The YAML model config: schema, loading and validation, every mistake one line naming file, key and fix.
-
-Schema (DESIGN.md): name, urdf, base {link, mode, prior {xyz, rpy, std_xyz, std_rot}}, joints,
-segments [{joint, axis, init, min, max, std}], markers {name: {link, offset, std}},
-noise {marker_std, jerk_psd}, rates {predict_hz}, couplings [{joint, follows, ratio, std}] and the
-`calibration:` block a calibrated file carries. Lengths in [m], angles in [rad].
-"""
+"""Validation of a config mapping into a `ModelConfig`: each section checked against the URDF, with the fix named."""
 
 from __future__ import annotations
 
-import difflib
 import math
-import re
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
-import yaml
 
-from .errors import ConfigError
-from .urdf import UrdfInfo, read_urdf
-
-DEFAULT_MARKER_STD_M = 0.003
-DEFAULT_OFFSET_STD_M = 0.01
-DEFAULT_JERK_PSD = 2.0e4  # rad^2/s^5 (revolute), used when a config names none
-DEFAULT_PRISMATIC_JERK_PSD = 10.0  # m^2/s^5
-DEFAULT_BASE_XYZ_JERK_PSD = 10.0  # m^2/s^5
-DEFAULT_PREDICT_HZ = 1000.0
-Vec3 = tuple[float, float, float]
-
-
-def vec3(values: Iterable[float]) -> Vec3:
-    """Three numbers as a Vec3 of floats (ValueError unless there are exactly three)."""
-    x, y, z = (float(v) for v in values)
-    return x, y, z
-
-
-@dataclass(frozen=True)
-class BasePrior:
-    """Prior of world_T_root: mean xyz [m], rpy [rad] (URDF convention), stds per axis [m], [rad]."""
-
-    xyz: Vec3 = (0.0, 0.0, 0.0)
-    rpy: Vec3 = (0.0, 0.0, 0.0)
-    std_xyz: Vec3 = (0.05, 0.05, 0.05)
-    std_rot: Vec3 = (0.5, 0.5, 0.5)
-
-
-@dataclass(frozen=True)
-class BaseConfig:
-    """The URDF root link, `fixed` (calibrated constant pose) or `floating` (tracked free flyer)."""
-
-    link: str
-    mode: str = "fixed"
-    prior: BasePrior = BasePrior()
-
-
-@dataclass(frozen=True)
-class SegmentConfig:
-    """A calibrated joint-origin translation `length * axis` in the parent link's frame; lengths in [m]."""
-
-    joint: str
-    axis: Vec3
-    init: float
-    min: float
-    max: float
-    std: float
-
-
-@dataclass(frozen=True)
-class MarkerConfig:
-    """A marker: parent link, offset (3,) in that link's frame [m], prior std of the offset [m]."""
-
-    name: str
-    link: str
-    offset: Vec3
-    std: float = DEFAULT_OFFSET_STD_M
-
-
-@dataclass(frozen=True)
-class CouplingConfig:
-    """A soft prior `q[joint] ≈ ratio * q[follows]` with std [rad] (e.g. DIP ≈ 2/3 PIP)."""
-
-    joint: str
-    follows: str
-    ratio: float
-    std: float
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    """A validated model config. Paths are absolute; `source` is the YAML file (None from a bare URDF).
-
-    Attributes:
-        marker_std: Measurement noise std per marker [m], in marker order.
-        jerk_psd: Spectral density per tracked joint name, plus `base_xyz`, `base_rot` keys.
-    """
-
-    name: str
-    urdf: Path
-    urdf_info: UrdfInfo
-    base: BaseConfig
-    joints: tuple[str, ...]
-    segments: tuple[SegmentConfig, ...]
-    markers: tuple[MarkerConfig, ...]
-    marker_std: tuple[float, ...]
-    jerk_psd: Mapping[str, float]
-    predict_hz: float = DEFAULT_PREDICT_HZ
-    couplings: tuple[CouplingConfig, ...] = ()
-    calibration: Mapping[str, Any] | None = None
-    source: Path | None = None
-    covariance: tuple[tuple[str, ...], Any] | None = None
-    """The calibration's posterior covariance of the parameters: (names (P,), matrix (P, P)), or None."""
-
-
-TOP_KEYS = ("name", "urdf", "base", "joints", "segments", "markers", "noise", "rates", "couplings", "calibration")
-BASE_KEYS = ("link", "mode", "prior")
-PRIOR_KEYS = ("xyz", "rpy", "std_xyz", "std_rot")
-SEGMENT_KEYS = ("joint", "axis", "init", "min", "max", "std")
-MARKER_KEYS = ("link", "offset", "std")
-NOISE_KEYS = ("marker_std", "jerk_psd")
-RATES_KEYS = ("predict_hz",)
-COUPLING_KEYS = ("joint", "follows", "ratio", "std")
-_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$")
-
-
-class _Checker:
-    """Raises ConfigError prefixed with the file name; knows the schema's value types."""
-
-    def __init__(self, path: Path | str) -> None:
-        self.path = path
-
-    def fail(self, key: str, message: str) -> NoReturn:
-        raise ConfigError(f"{self.path}: {key}: {message}")
-
-    def keys(self, mapping: Any, allowed: tuple[str, ...], where: str) -> dict:
-        if not isinstance(mapping, dict):
-            self.fail(where or "top level", f"expected a mapping of {list(allowed)}, got {type(mapping).__name__}")
-        for key in mapping:
-            if key not in allowed:
-                close = difflib.get_close_matches(str(key), allowed, n=1)
-                hint = f"did you mean '{close[0]}'?" if close else f"valid keys are {list(allowed)}"
-                self.fail(f"{where}.{key}" if where else str(key), f"unknown key; {hint}")
-        return mapping
-
-    def number(self, value: Any, key: str) -> float:
-        if isinstance(value, str) and _NUMBER.match(value.strip()):
-            value = float(value)  # PyYAML reads 2e4 (no dot) as a string
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            self.fail(key, f"{value!r} is not a finite number; write a number such as 0.01")
-        return float(value)
-
-    def std(self, value: Any, key: str) -> float:
-        value = self.number(value, key)
-        if value < 0:
-            self.fail(key, f"std {value} is negative; write 0 to hold the value or a positive std")
-        return value
-
-    def vector(self, value: Any, key: str, n: int = 3) -> tuple[float, ...]:
-        if not isinstance(value, (list, tuple)):
-            self.fail(key, f"{value!r} is not a list; write {n} numbers like [0, 0, 0]")
-        if len(value) != n:
-            self.fail(key, f"has {len(value)} values; write exactly {n}")
-        return tuple(self.number(v, f"{key}[{i}]") for i, v in enumerate(value))
-
-    def vector_or_scalar(self, value: Any, key: str) -> Vec3:
-        if isinstance(value, (list, tuple)):
-            return vec3(self.vector(value, key))
-        return (self.number(value, key),) * 3
-
-    def name_in(self, value: Any, valid: tuple[str, ...], key: str, what: str) -> str:
-        if value not in valid:
-            close = difflib.get_close_matches(str(value), valid, n=1)
-            hint = f" (did you mean '{close[0]}'?)" if close else ""
-            self.fail(key, f"'{value}' is not a {what} of the URDF{hint}; valid {what}s: {list(valid)}")
-        return value
-
-
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """A SafeLoader that refuses a key written twice in one mapping (e.g. two markers named alike)."""
-
-    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
-        seen = set()
-        for key_node, _ in node.value:
-            key = self.construct_object(key_node, deep=deep)
-            if key in seen:
-                raise yaml.constructor.ConstructorError(
-                    None, None, f"duplicate key '{key}' (each name once)", key_node.start_mark
-                )
-            seen.add(key)
-        return super().construct_mapping(node, deep=deep)
-
-
-def load_yaml(path: str | Path) -> dict:
-    """Read a YAML mapping; a syntax error or a duplicate key becomes one line with its line number."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such config file; check the path")
-    try:
-        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "unknown line"
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(f"{path}: YAML syntax error at {where}: {problem}; fix the syntax there") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a YAML mapping with keys {list(TOP_KEYS)}; the file is empty or a list")
-    return data
-
-
-def load_config(path: str | Path) -> ModelConfig:
-    """Load and validate a model config YAML file."""
-    path = Path(path).resolve()
-    data = load_yaml(path)
-    return parse_config(data, path)
-
-
-def config_from_urdf(urdf: str | Path) -> ModelConfig:
-    """The config a bare URDF implies: `marker_<name>` links as markers, every movable joint tracked."""
-    urdf = Path(urdf).resolve()
-    return parse_config({"urdf": str(urdf), "name": urdf.stem}, None)
+from ..errors import ConfigError
+from ..urdf import UrdfInfo, read_urdf
+from .checker import _Checker
+from .schema import (
+    BASE_KEYS,
+    COUPLING_KEYS,
+    DEFAULT_BASE_XYZ_JERK_PSD,
+    DEFAULT_JERK_PSD,
+    DEFAULT_MARKER_STD_M,
+    DEFAULT_OFFSET_STD_M,
+    DEFAULT_PREDICT_HZ,
+    DEFAULT_PRISMATIC_JERK_PSD,
+    MARKER_KEYS,
+    NOISE_KEYS,
+    PRIOR_KEYS,
+    RATES_KEYS,
+    SEGMENT_KEYS,
+    TOP_KEYS,
+    BaseConfig,
+    BasePrior,
+    CouplingConfig,
+    MarkerConfig,
+    ModelConfig,
+    SegmentConfig,
+    vec3,
+)
 
 
 def parse_config(data: dict, path: Path | None) -> ModelConfig:
