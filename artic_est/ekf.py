@@ -45,6 +45,9 @@ class Estimate(NamedTuple):
         qd: Tangent velocity (nv,).
         qdd: Tangent acceleration (nv,).
         q_std: Standard deviation of q per tangent coordinate (nv,) [rad] or [m].
+        q_cov: Covariance of q in the tangent space at q (nv, nv) [rad², m², rad·m]: the filter's
+            q block at this time, in an array the filter never writes again (the caller may keep
+            it); diag(q_std²) before the first frame.
         nis: Normalised innovation squared of the used markers (0 without an update).
         dof: Degrees of freedom of `nis` (3 per used marker).
         used: Markers that updated the state (M,).
@@ -57,6 +60,7 @@ class Estimate(NamedTuple):
     qd: Array
     qdd: Array
     q_std: Array
+    q_cov: Array
     nis: float
     dof: int
     used: npt.NDArray[np.bool_]
@@ -231,7 +235,8 @@ class JerkEKF:
         try:
             self._predict_to(t)
             none = np.zeros(self.model.n_markers, dtype=np.bool_)
-            return self._estimate(t, self._q_std.copy(), none, none)
+            # q_cov without a copy: the restore below rebinds self.cov, so nothing else holds this array
+            return self._estimate(t, self._q_std.copy(), none, none, q_cov=self.cov[: self.nv, : self.nv])
         finally:
             self._restore_state(kept)
 
@@ -323,7 +328,7 @@ class JerkEKF:
         if not visible.any():
             if self.initialized:
                 return self.predict(t)
-            return self._estimate(t, self._q_std.copy(), visible, visible)
+            return self._estimate(t, self._q_std.copy(), visible, visible, q_cov=np.diag(self._q_std**2))
         seeds = [None] if not self.initialized else [self.q, None]
         fits = [solve_ik(self.model, frame, q0=seed) for seed in seeds]
         fit = min(fits, key=lambda f: f.rms_m)
@@ -354,10 +359,14 @@ class JerkEKF:
         return cov
 
     def _estimate(
-        self, t: float, q_std: Array, used, gated, nis: float = 0.0, n_used: int = 0, n_coupled: int = 0, reacquired: bool = False
+        self, t: float, q_std: Array, used, gated, nis: float = 0.0, n_used: int = 0, n_coupled: int = 0, reacquired: bool = False,
+        q_cov: Array | None = None,
     ) -> Estimate:
         nv = self.nv
-        return Estimate(t, self.q, self.va[:nv].copy(), self.va[nv:].copy(), q_std, nis, 3 * n_used + n_coupled, used, gated, reacquired)
+        q_cov = self.cov[:nv, :nv].copy() if q_cov is None else q_cov  # (nv, nv), the state's q block now
+        return Estimate(
+            t, self.q, self.va[:nv].copy(), self.va[nv:].copy(), q_std, q_cov, nis, 3 * n_used + n_coupled, used, gated, reacquired
+        )
 
     def _record(self, t: float, dt: float, restart: bool) -> None:
         h = self.history

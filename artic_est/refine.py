@@ -8,8 +8,8 @@ are constant (no process noise): mean [q, qd, qdd | p], covariance
 
 Σ_pp starting at the calibration's posterior covariance. The markers see q and p
 (H = [dh/dq, 0, 0, dh/dp]), so every gate and gain accounts for what the calibration left
-uncertain, and the reported q_std includes it: a marker offset known to ±2 mm widens the angles it
-decides, instead of biasing them unseen.
+uncertain, and the reported q_std and q_cov (the q block of the augmented covariance) include it:
+a marker offset known to ±2 mm widens the angles it decides, instead of biasing them unseen.
 
 - `refine=False` (consider): p stays at the calibrated values; only P_xx and C are updated
   (Schmidt). The q covariance is that of the filter given a model known to Σ_pp.
@@ -190,5 +190,5 @@ class ParameterEKF(JerkEKF):
             self.cross[:nv] = -gain @ self.p_cov
             self.cov[:nv, :nv] += gain @ self.p_cov @ gain.T
             self._q_std = np.sqrt(np.diag(self.cov)[:nv])
-            estimate = estimate._replace(q_std=self._q_std.copy())
+            estimate = estimate._replace(q_std=self._q_std.copy(), q_cov=self.cov[:nv, :nv].copy())
         return estimate

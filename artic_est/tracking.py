@@ -36,6 +36,8 @@ class Track:
         used, gated: (K, M) markers used / rejected by the gate.
         q_cov: (K, nv, nv) covariance of q (tangent space).
         us_per_frame: Mean filter time per marker frame [µs] (predictions and update).
+        log_likelihood: The filter's log-likelihood of the run (`JerkEKF.log_likelihood`: the used
+            markers' innovations, summed over its updates) [-]; NaN for a smoothed track.
     """
 
     time: Array
@@ -49,13 +51,16 @@ class Track:
     gated: npt.NDArray[np.bool_]
     q_cov: Array
     us_per_frame: float = float("nan")
+    log_likelihood: float = float("nan")
 
     def __len__(self) -> int:
         return len(self.time)
 
     @classmethod
-    def from_estimates(cls, estimates: Sequence[Estimate], q_cov: Sequence[Array], us_per_frame: float = float("nan")) -> Track:
-        """Stack filter Estimates and the q covariance (nv, nv) at each."""
+    def from_estimates(
+        cls, estimates: Sequence[Estimate], us_per_frame: float = float("nan"), log_likelihood: float = float("nan")
+    ) -> Track:
+        """Stack filter Estimates (their q covariance included)."""
         if not estimates:
             raise TrackingError("no estimates: the recording has no frame")
         return cls(
@@ -68,27 +73,10 @@ class Track:
             dof=np.array([e.dof for e in estimates]),
             used=np.array([e.used for e in estimates]),
             gated=np.array([e.gated for e in estimates]),
-            q_cov=np.array(q_cov),
+            q_cov=np.array([e.q_cov for e in estimates]),
             us_per_frame=us_per_frame,
+            log_likelihood=log_likelihood,
         )
-
-
-class _Rows:
-    """Estimates as they come, with the filter's q covariance at each (read off the hot path)."""
-
-    def __init__(self, ekf: JerkEKF) -> None:
-        self.ekf = ekf
-        self.estimates: list[Estimate] = []
-        self.covariances: list[Array] = []
-
-    def add(self, estimate: Estimate) -> Estimate:
-        nv = self.ekf.nv
-        self.estimates.append(estimate)
-        self.covariances.append(self.ekf.cov[:nv, :nv].copy() if self.ekf.initialized else np.diag(estimate.q_std**2))
-        return estimate
-
-    def track(self, us_per_frame: float) -> Track:
-        return Track.from_estimates(self.estimates, self.covariances, us_per_frame)
 
 
 REFINE_SECONDS = 60.0  # of a recording, what `refine` learns the parameters from (they are constant)
@@ -111,20 +99,23 @@ def make_filter(model: MarkerModel, record: bool = False, consider: bool = False
 MAX_TRACK_BYTES = 4 * 2**30  # a track larger than this in memory is refused before any work
 
 
-def check_output_rate(model: MarkerModel, span_s: float, output_hz: float) -> None:
+def check_output_rate(model: MarkerModel, span_s: float, output_hz: float, what: str = "output_hz") -> None:
     """Refuse an output grid whose track (q, qd, qdd, q_std, q_cov, markers used per row) would not fit in memory.
+
+    Args:
+        what: The rate's name in the message (a command line passes its flag, e.g. "--output-hz").
 
     Raises:
         TrackingError: naming the rows, the bytes and the highest rate that fits.
     """
     if not output_hz > 0:
-        raise TrackingError(f"--output-hz: {output_hz} is not a positive rate in Hz")
+        raise TrackingError(f"{what}: {output_hz} is not a positive rate in Hz")
     row_bytes = 8 * (model.nq + 3 * model.nv + model.nv**2 + 3) + 2 * model.n_markers
     rows = span_s * output_hz + 1
     if rows * row_bytes > MAX_TRACK_BYTES:
         most = (MAX_TRACK_BYTES / row_bytes - 1) / max(span_s, 1e-9)
         raise TrackingError(
-            f"--output-hz: {output_hz:g} Hz over {span_s:.3g} s is {rows:.3g} rows, about {rows * row_bytes / 2**30:.3g} GiB; "
+            f"{what}: {output_hz:g} Hz over {span_s:.3g} s is {rows:.3g} rows, about {rows * row_bytes / 2**30:.3g} GiB; "
             f"give a rate of at most {most:.3g} Hz"
         )
 
@@ -153,6 +144,10 @@ def filter_recording(
     (the filter predicts to each grid time between frames, as a controller reading it at that rate
     would see it). `on_estimate(estimate, frame)` is called after each frame's update (e.g. a live
     display); it must return quickly.
+
+    Returns:
+        (the Track, its `log_likelihood` the filter's; the filter, whose `history` the smoother
+        takes when `record`).
     """
     if data.markers.shape[1] != model.n_markers:
         raise TrackingError(f"markers have {data.markers.shape[1]} columns, the model {model.n_markers}; match them by label first")
@@ -160,21 +155,22 @@ def filter_recording(
         raise TrackingError("the recording has no frame")
     ekf = make_filter(model, record=record, consider=consider, **ekf_options)
     grid = None if output_hz is None else output_times(model, data.times, output_hz)
-    rows = _Rows(ekf)
+    rows: list[Estimate] = []
     g = 0
     start = wallclock.perf_counter()
     for k, (t, frame) in enumerate(data):
         if grid is not None:
             while g < len(grid) and grid[g] < t:
                 if ekf.initialized:
-                    rows.add(ekf.predict(grid[g]))
+                    rows.append(ekf.predict(grid[g]))
                 g += 1
             estimate = ekf.step(t, frame)
             if g < len(grid) and grid[g] == t:
-                rows.add(estimate)
+                rows.append(estimate)
                 g += 1
         else:
-            estimate = rows.add(ekf.step(t, frame))
+            estimate = ekf.step(t, frame)
+            rows.append(estimate)
         if on_estimate is not None:
             on_estimate(estimate, frame)
         if progress is not None and k % 1000 == 0:
@@ -182,7 +178,7 @@ def filter_recording(
     elapsed = wallclock.perf_counter() - start
     if progress is not None:
         progress(len(data), len(data))
-    return rows.track(1e6 * elapsed / len(data)), ekf
+    return Track.from_estimates(rows, 1e6 * elapsed / len(data), ekf.log_likelihood), ekf
 
 
 def filter_source(
@@ -194,10 +190,11 @@ def filter_source(
     """Run the JerkEKF over a live MarkerSource (e.g. sources.udp.UdpSource) until it ends.
 
     One row per frame. `on_estimate(estimate, frame)` is called right after each update (publish,
-    display); pass your own `ekf` to read its covariance there. Raises TrackingError if no frame came.
+    display; `estimate.q_cov` is the q covariance); pass your own `ekf` to step one you built (e.g.
+    a labelling filter's). Raises TrackingError if no frame came.
     """
     ekf = JerkEKF(model) if ekf is None else ekf
-    rows = _Rows(ekf)
+    rows: list[Estimate] = []
     clock = wallclock.perf_counter
     elapsed = 0.0  # in the filter and on_estimate, not waiting for frames
     for t, frame in source:
@@ -206,10 +203,10 @@ def filter_source(
         if on_estimate is not None:
             on_estimate(estimate, frame)
         elapsed += clock() - start
-        rows.add(estimate)
-    if not rows.estimates:
+        rows.append(estimate)
+    if not rows:
         raise TrackingError("no marker frame arrived; check the sender's address and that it is running")
-    return rows.track(1e6 * elapsed / len(rows.estimates)), ekf
+    return Track.from_estimates(rows, 1e6 * elapsed / len(rows), ekf.log_likelihood), ekf
 
 
 def smoothed_track(model: MarkerModel, smoothed: Smoothed, filtered: Track, output_hz: float | None = None) -> Track:
@@ -299,8 +296,8 @@ def tune_jerk_psd(
     a, b = np.log10(low), np.log10(high)
 
     def likelihood(log_scale: float) -> float:
-        _, ekf = filter_recording(model, data, jerk_psd=model.jerk_psd * 10.0**log_scale)
-        return ekf.log_likelihood
+        track, _ = filter_recording(model, data, jerk_psd=model.jerk_psd * 10.0**log_scale)
+        return track.log_likelihood
 
     c, d = b - golden * (b - a), a + golden * (b - a)
     fc, fd = likelihood(c), likelihood(d)

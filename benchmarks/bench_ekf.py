@@ -98,14 +98,15 @@ def kernel_names() -> list[str]:
     return [name for name, obj in vars(ekf_module).items() if isinstance(obj, numba.core.registry.CPUDispatcher)]
 
 
-def capture_cycle(filt: JerkEKF, replay: Replay) -> dict[str, list[tuple]]:
-    """The arguments of every kernel, model and _estimate call one cycle makes (arrays copied)."""
-    calls: dict[str, list[tuple]] = {}
+def capture_cycle(filt: JerkEKF, replay: Replay) -> dict[str, list[tuple[tuple, dict]]]:
+    """The arguments (positional, keyword) of every kernel, model and _estimate call one cycle makes (arrays copied)."""
+    calls: dict[str, list[tuple[tuple, dict]]] = {}
 
     def spy(name, fn):
-        def wrapper(*args):
-            calls.setdefault(name, []).append(tuple(a.copy() if isinstance(a, np.ndarray) else a for a in args))
-            return fn(*args)
+        def wrapper(*args, **kwargs):
+            copied = lambda a: a.copy() if isinstance(a, np.ndarray) else a  # noqa: E731
+            calls.setdefault(name, []).append((tuple(map(copied, args)), {k: copied(v) for k, v in kwargs.items()}))
+            return fn(*args, **kwargs)
 
         return wrapper
 
@@ -141,7 +142,7 @@ def bench_parts(model, args, cycle_us: float) -> list[list]:
     kw = dict(calls=args.calls, runs=args.runs, warmup=args.warmup)
     rows = []
     for name, captured in calls.items():
-        saved = captured[-1]
+        saved, saved_kw = captured[-1]
         if not name.startswith(("model.", "JerkEKF.")):
             fn = getattr(ekf_module, name)
             work = tuple(a.copy() if isinstance(a, np.ndarray) else a for a in saved)
@@ -159,7 +160,7 @@ def bench_parts(model, args, cycle_us: float) -> list[list]:
             us = measure(lambda fn=fn, saved=saved: fn(*saved), **kw).median_us
             label = name
         else:
-            us = measure(lambda saved=saved: JerkEKF._estimate(filt, *saved), **kw).median_us
+            us = measure(lambda saved=saved, saved_kw=saved_kw: JerkEKF._estimate(filt, *saved, **saved_kw), **kw).median_us
             label = name
         rows.append([label, len(captured), us, len(captured) * us, 100 * len(captured) * us / cycle_us])
     parts_us = sum(r[3] for r in rows)

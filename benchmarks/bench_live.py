@@ -204,7 +204,7 @@ def step_time(model: MarkerModel, seconds: float, rate: float, repeats: int, vie
         t0 = clock()
         estimate = ekf.step(t, frame)
         if on:
-            view.publish(estimate, frame, ekf.cov[: model.nv, : model.nv])
+            view.publish(estimate, frame, estimate.q_cov)
         if t >= WARM_UP_S:
             timings[on].append(clock() - t0)
     paced = {mode: percentiles_us(np.array(timings[flag])) for mode, flag in (("off", False), ("on", True))}

@@ -274,6 +274,37 @@ def test_output_grid_at_the_prediction_rate(finger, recording):
     assert np.all(rmse < np.radians([2.0, 2.0, 5.0, 9.0]))
 
 
+def test_estimates_carry_a_copy_of_the_q_covariance(finger, recording):
+    """Estimate.q_cov is the state's q block at its time (predicted between frames), a copy the filter never changes."""
+    data, _ = recording
+    ekf = JerkEKF(finger)
+    nv = finger.nv
+    kept = []
+    for t, frame in zip(data.times[:100], data.markers[:100]):
+        estimate = ekf.step(t, frame)
+        assert_close(estimate.q_cov, ekf.cov[:nv, :nv], atol=0.0)
+        assert_close(np.sqrt(np.diag(estimate.q_cov)), estimate.q_std, rtol=1e-12)
+        predicted = ekf.predict(t + 1e-3)
+        assert_close(np.sqrt(np.diag(predicted.q_cov)), predicted.q_std, rtol=1e-12)
+        assert np.all(np.diag(predicted.q_cov) >= np.diag(estimate.q_cov))
+        kept += [(estimate.q_cov, estimate.q_cov.copy()), (predicted.q_cov, predicted.q_cov.copy())]
+    for held, value in kept:
+        assert_close(held, value, atol=0.0)  # later steps left it alone
+
+
+def test_an_estimate_before_the_first_markers_has_an_infinite_covariance(finger):
+    estimate = JerkEKF(finger).step(0.0, np.full((finger.n_markers, 3), np.nan))
+    assert np.all(np.isinf(np.diag(estimate.q_cov))) and np.all(estimate.q_cov[~np.eye(finger.nv, dtype=bool)] == 0)
+
+
+def test_a_tracks_grid_rows_have_their_predicted_covariance(finger, recording):
+    """Regression: rows predicted between frames took the last update's covariance (q_std the prediction's)."""
+    data, _ = recording
+    track, ekf = filter_recording(finger, data.head(1.0), output_hz=1000.0)
+    assert_close(np.sqrt(np.einsum("kii->ki", track.q_cov)), track.q_std, rtol=1e-12)
+    assert track.log_likelihood == ekf.log_likelihood != 0.0
+
+
 def test_a_floating_base_model_tracks():
     model = MarkerModel.from_yaml(CHAIN_FLOATING)
     data, truth = simulate(model, seconds=4.0, rate=240.0, noise=0.002, occlusion=0.1, seed=2)

@@ -436,7 +436,7 @@ def test_across_processes(lsl_env, pylsl, finger: MarkerModel) -> None:
 
 
 def _one_row_track(estimate) -> Track:
-    return Track.from_estimates([estimate], [np.diag(estimate.q_std**2)])
+    return Track.from_estimates([estimate])
 
 
 @pytest.mark.timeout(30)

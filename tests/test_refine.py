@@ -70,7 +70,19 @@ def test_consider_filter_with_a_known_model_is_the_plain_filter(finger):
         a, b = plain.step(t, frame), known.step(t, frame)
         assert_close(b.q, a.q, atol=1e-6)
         assert_close(b.q_std, a.q_std, atol=1e-6, rtol=1e-4)
+        assert_close(b.q_cov, a.q_cov, atol=1e-10, rtol=1e-4)
         assert np.array_equal(a.used, b.used) and np.array_equal(a.gated, b.gated)
+
+
+def test_the_consider_filters_q_covariance_is_the_q_block_of_its_state(scenario):
+    """Estimate.q_cov of the ParameterEKF: the [q] block of the augmented covariance, at the restart by IK too."""
+    _, result, trial, _ = scenario
+    ekf = ParameterEKF(result.model)
+    nv = result.model.nv
+    for t, frame in zip(trial.times[:50], trial.markers[:50]):
+        estimate = ekf.step(t, frame)
+        assert_close(estimate.q_cov, ekf.cov[:nv, :nv], atol=0.0)
+        assert_close(np.sqrt(np.diag(estimate.q_cov)), estimate.q_std, rtol=1e-12)
 
 
 def test_the_filter_does_not_change_the_callers_model(scenario):

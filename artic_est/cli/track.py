@@ -104,7 +104,7 @@ def run_track(args: argparse.Namespace) -> int:
     if args.markers:
         data = read_recording(args, model)
         if args.output_hz is not None:
-            check_output_rate(model, float(data.times[-1] - data.times[0]), args.output_hz)  # before any work
+            check_output_rate(model, float(data.times[-1] - data.times[0]), args.output_hz, "--output-hz")  # before any work
         if os.path.isfile(truth_path(args.markers)):
             truth = read_truth(truth_path(args.markers))
     else:
@@ -240,7 +240,6 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     JerkEKF(model).warm_up()  # the compiled kernels loaded before the first frame
     consider = model.param_covariance is not None and args.consider
     ekf = make_filter(model, consider=consider, refine=args.refine)
-    nv = model.nv
     unlabelled = args.unlabelled
     with StopOnSignals(stop), open_source(
         args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop, unlabelled=unlabelled,
@@ -261,7 +260,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
                         publisher.time_offset, lsl_times = local_clock() - estimate.time, True  # type: ignore[attr-defined]
                     publisher.send(estimate)
                 if view is not None:
-                    view.publish(estimate, frame, ekf.cov[:nv, :nv])
+                    view.publish(estimate, frame, estimate.q_cov)
 
             frames = source
             labeller = None

@@ -159,7 +159,7 @@ class LiveView:
         Args:
             estimate: An `ekf.Estimate` (q, q_std, gated are read).
             frame: The marker frame (M, 3) [m] it was computed from, NaN = missing.
-            cov_qq: The filter's q covariance (nv, nv) (e.g. `ekf.cov[:nv, :nv]`); None uses diag(q_std²).
+            cov_qq: The filter's q covariance (nv, nv) (e.g. `estimate.q_cov`); None uses diag(q_std²).
         """
         now = wallclock.perf_counter()
         if now - self._last_write < self._min_interval:
