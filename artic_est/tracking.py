@@ -257,13 +257,14 @@ def track_recording(
             (`recording_calibration.refine_on_recording` over its first `REFINE_SECONDS`, the prior
             the model's calibration posterior), then track with them, carrying their posterior.
         consider: Carry the parameters' covariance (the model's `param_covariance`, e.g. from a
-            calibrated YAML) into the filter (default: with `refine`). The smoother runs on the
-            plain filter (its σ then leaves the parameters' uncertainty out).
+            calibrated YAML) into the filter (default: whenever the model has one, and with
+            `refine`). The smoother runs on the plain filter (its σ then leaves the parameters'
+            uncertainty out).
     """
     if refine:
         head = data.head(REFINE_SECONDS)
         model = refine_on_recording(model, head.times, head.markers, **ekf_options)
-    consider = refine if consider is None else consider
+    consider = (refine or model.param_covariance is not None) if consider is None else consider
     filtered, ekf = filter_recording(
         model, data, None if smooth else output_hz, record=smooth, progress=progress, on_estimate=on_estimate,
         consider=consider and not smooth, **ekf_options,

@@ -69,13 +69,13 @@ def calibrate_model(model: MarkerModel, rom: MarkerData, frames) -> MarkerModel:
     return calibrate(model, rom.markers, frames=frames).model
 
 
-CONSIDER = False  # --consider: the filter carries the calibration's covariance (track --consider)
+CONSIDER: bool | None = None  # None: as `track` on a file (the calibration's covariance carried); --no-consider: False
 
 
 def track(model: MarkerModel, data: MarkerData, refine: bool):
     """Track a recording as `artic-est track` does: tune the jerk model (first 20 s), then filter (`refine`: refine first)."""
     tuned, _ = tune_jerk_psd(model, data.head(TUNE_SECONDS))
-    filtered, _ = track_recording(tuned, data, refine=refine, consider=CONSIDER and tuned.param_covariance is not None)
+    filtered, _ = track_recording(tuned, data, refine=refine, consider=CONSIDER)
     return tuned, filtered
 
 
@@ -291,13 +291,13 @@ def main() -> None:
     parser.add_argument(
         "--refine", action="store_true", help="track the calibrated models with track_recording(refine=True) (track --refine)"
     )
-    parser.add_argument("--consider", action="store_true", help="the filter carries the calibration's covariance (track --consider)")
+    parser.add_argument("--no-consider", action="store_true", help="the filter takes the calibrated model as exact (track --no-consider)")
     parser.add_argument("--no-quickstart", action="store_true", help="skip the quick-start case (config = truth)")
     parser.add_argument("--quick", action="store_true", help="a short run: finger, 20 and 200 frames, nominal and outliers (~1-2 min)")
     parser.add_argument("--save", metavar="OUT.json", help="write the results as JSON")
     args = parser.parse_args()
     global CONSIDER
-    CONSIDER = args.consider
+    CONSIDER = False if args.no_consider else None
     preset = QUICK if args.quick else DEFAULTS
     bodies = args.bodies or preset["bodies"]
     frames = parse_frames(args.frames or preset["frames"])
@@ -308,7 +308,7 @@ def main() -> None:
         print(f"[{time.perf_counter() - start:6.0f} s] {msg}", file=sys.stderr, flush=True)
 
     print(f"`python benchmarks/{os.path.basename(__file__)} {shlex.join(sys.argv[1:])}`\n")
-    refine_note = (" --refine on" if args.refine else "") + (" --consider on" if args.consider else "")
+    refine_note = (" --refine on" if args.refine else "") + (" --no-consider" if args.no_consider else "")
     print(f"{args.seeds} seed(s); calibration recording {args.rom_seconds:g} s, tracking recordings {args.seconds:g} s, "
           f"{RATE_HZ:g} Hz; scores after {SETTLE_S:g} s; jerk model tuned per recording (maximum likelihood, first "
           f"{TUNE_SECONDS:g} s).{refine_note}\n")

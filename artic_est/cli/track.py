@@ -51,10 +51,11 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--no-tune", action="store_true", help="keep the config's jerk_psd (default: scale it to the recording by "
          "maximum likelihood over its first 20 s)")
     flag("--refine", action="store_true",
-         help="also refine the model's parameters from the markers (the calibration's covariance as their prior; on a file: "
-         "from its first 20 s, then tracked with them; experimental, see the README)")
-    flag("--consider", action="store_true", help="carry a calibrated YAML's parameter covariance into the filter, so the "
-         "stds include what the calibration left uncertain (Schmidt-Kalman; about 10x the plain filter's cost)")
+         help="also refine the model's parameters from the markers, the calibration's posterior their prior: on a file, the "
+         "whole-recording fit on its first 60 s, then tracked with them (after a short calibration: see the README); live, online")
+    flag("--consider", action=argparse.BooleanOptionalAction, default=None,
+         help="carry a calibrated YAML's parameter covariance into the filter, so the stds include what the calibration left "
+         "uncertain (Schmidt-Kalman; about 10x the plain filter's cost; default: on for a file, off live)")
     add_live_arguments(parser)
 
 
@@ -123,7 +124,7 @@ def run_track(args: argparse.Namespace) -> int:
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
     with Viewers(args, model) as viewers:
         filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate,
-                                             refine=args.refine, consider=args.consider and model.param_covariance is not None)
+                                             refine=args.refine, consider=args.consider)
     result = smoothed if smoothed is not None else filtered
     errors = None if truth is None else tracking_errors(model, result, truth.time, truth.q)
     print_track_summary(model, result, errors)
@@ -238,7 +239,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
 
     stop = threading.Event()
     JerkEKF(model).warm_up()  # the compiled kernels loaded before the first frame
-    consider = model.param_covariance is not None and args.consider
+    consider = model.param_covariance is not None and bool(args.consider)
     ekf = make_filter(model, consider=consider, refine=args.refine)
     unlabelled = args.unlabelled
     with StopOnSignals(stop), open_source(
