@@ -15,8 +15,7 @@ predicted from the others. Here:
 - start: the joint MAP on a spread-out subset (fast, near the answer), its conventions the input's
   (where the zero pose puts a lone marker: the joint MAP drifts there, `identifiability.told_part`
   undoes it); the jerk model is tuned there by maximum likelihood;
-- variables: the directions the whole recording tells (`recording_information` at the start),
-  scaled by their posterior std;
+- variables: the identifiable directions only, scaled by the subset's posterior std;
 - Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of the recording, then
   all of it twice), each with the markers the filter uses at its start held (a pass with nothing
   gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
@@ -149,8 +148,7 @@ def stages(n: int) -> list[int]:
     A quarter of it first when that is long enough (cheap, and it comes near), then the whole of it
     twice: the likelihood is flat along the weakly told directions (a lone distal marker's), and
     a Jacobian carried from far stops short there — the second takes the Jacobian, the gating and
-    the whitening anew where the first stopped (`fit_recording` skips it when the first moved
-    less than the difference step in every direction).
+    the whitening anew where the first stopped.
     """
     return ([n // 4] if n // 4 >= MIN_STAGE_FRAMES else []) + [n, n]
 
@@ -254,12 +252,7 @@ def fit_recording(
     try:
         p = np.clip(model.p.copy(), lower, upper)
         steps = 0
-        whole_from = None  # where the last whole-recording stage started
         for frames in stages(len(times)):
-            if frames == len(times):
-                if whole_from is not None and np.all(np.abs(unbasis @ (p - whole_from)) < DIFFERENCE_STEP):
-                    break  # it moved less than the Jacobian's own step: a new one would be taken over the same span
-                whole_from = p.copy()
             held = passes.run(p, frames).used.copy()
             base = passes.run(p, frames, held)
             value = objective(p, base)
@@ -342,7 +335,7 @@ def calibrate_recording(
 
     from .calibration import DEFAULT_MIN_RANGE_RAD, _base_prior_from_data, _check_markers, calibrate, calibrated_model
     from .errors import CalibrationError
-    from .identifiability import identifiable_covariance
+    from .identifiability import identifiable_covariance, told_part
     from .sources.base import MarkerData
     from .tracking import tune_jerk_psd
 
@@ -352,20 +345,21 @@ def calibrate_recording(
     n_start = min(RECORDING_START_FRAMES, len(markers))
     model, base_warning = _base_prior_from_data(model, markers)  # its parametrisation is the joint solve's and the fit's
     first = calibrate(model, markers, frames=n_start, robust=robust, robust_scale_m=robust_scale_m, progress=progress,
-                      max_iterations=max_iterations, min_range_rad=DEFAULT_MIN_RANGE_RAD if min_range_rad is None else min_range_rad)
+                      max_iterations=max_iterations, min_range_rad=DEFAULT_MIN_RANGE_RAD if min_range_rad is None else min_range_rad,
+                      keep_conventions=False)
     if times.shape != (len(markers),) or not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0) or times[-1] <= times[0]:
         raise CalibrationError(
             f"times: give one non-decreasing time in s per frame ({len(markers)}), the recording's timestamps; "
             "or calibrate from N frames (--frames N)"
         )
-    # the start: the joint solve's estimate (its conventions the input's); the input's prior; the noise the residuals show
-    begin = model.with_params(first.params, marker_std=first.model.config.marker_std)
+    # the start: the joint solve's estimate in the directions the data tell; the others (conventions) stay at the input's
+    told = model.p + told_part(model, first.params - model.p, information=first.information)
+    told = np.clip(told, model.params.lower, model.params.upper)
+    begin = model.with_params(told, marker_std=first.model.config.marker_std)  # the input's prior; the noise the residuals show
     data = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0]))
     _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))
     psd = begin.jerk_psd * scale
-    # the directions the whole recording tells (more than the joint solve's frames: a short arc of a lone marker)
-    start_information, _ = recording_information(begin, begin.p, times, markers, jerk_psd=psd)
-    fit = fit_recording(begin, times, markers, start_information, progress=progress, jerk_psd=psd)
+    fit = fit_recording(begin, times, markers, first.information, progress=progress, jerk_psd=psd)
     # the posterior: the recording's information at the estimate, the prior of the input model
     work = begin.with_params(fit.params)
     information, frames_used = recording_information(work, fit.params, times, markers, jerk_psd=psd)

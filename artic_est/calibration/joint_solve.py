@@ -40,6 +40,7 @@ def calibrate(
     max_iterations: int = 300,
     min_range_rad: float = DEFAULT_MIN_RANGE_RAD,
     times: npt.ArrayLike | None = None,
+    keep_conventions: bool = True,
 ) -> CalibrationResult:
     """Fit the model's free parameters and every used frame's pose to a marker recording.
 
@@ -62,6 +63,9 @@ def calibrate(
             `RECORDING_START_FRAMES` spread-out frames, then the parameters that maximise the
             tracking filter's likelihood of every frame — consistent where the joint solve keeps
             a bias of order σ².
+        keep_conventions: Undo the solve's move along the directions the data leave to the
+            priors (the config's conventions, `solve._keep_conventions`; the poses refitted).
+            False: the plain MAP (the whole-recording calibration projects its start itself).
 
     Returns:
         The calibrated model, estimates, posterior stds and diagnostics.
@@ -82,7 +86,8 @@ def calibrate(
     problem = _problem(work, markers, indices, seeds)
     scale_m = 3.0 * work.marker_std if robust_scale_m is None else np.full(work.n_markers, float(robust_scale_m))
     x, iterations, converged = _solve_warm_started(problem, seeds, robust, scale_m, progress, max_iterations)
-    x = _keep_conventions(problem, x, initial)
+    if keep_conventions:
+        x = _keep_conventions(problem, x, initial)
     warnings: list[str] = [base_warning] if base_warning else []
     if not converged:
         warnings.append(
