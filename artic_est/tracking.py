@@ -14,8 +14,7 @@ from .ekf import Estimate, JerkEKF, max_variances
 from .errors import TrackingError
 from .kernels import predict_state
 from .model import MarkerModel
-from .recording_calibration import refine_on_recording
-from .refine import ParameterEKF
+from .refine import ParameterEKF, refine_on_recording
 from .smoother import Smoothed, fall_back_to_filter, rts_smooth, segment_bounds
 from .sources.base import MarkerData
 
@@ -254,7 +253,7 @@ def track_recording(
 
     Args:
         refine: First refine the model's parameters on the recording
-            (`recording_calibration.refine_on_recording` over its first `REFINE_SECONDS`, the prior
+            (`refine.refine_on_recording` over its first `REFINE_SECONDS`, the prior
             the model's calibration posterior), then track with them, carrying their posterior.
         consider: Carry the parameters' covariance (the model's `param_covariance`, e.g. from a
             calibrated YAML) into the filter (default: whenever the model has one, and with
