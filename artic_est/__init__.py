@@ -11,31 +11,31 @@ from .errors import ArticError, CalibrationError, ConfigError, MarkerDataError, 
 from .lazy import lazy_names
 
 if TYPE_CHECKING:
-    from .assignment import LabellingFilter
+    from .body.ik import IKResult, solve_ik
+    from .body.model import MarkerModel
+    from .body.parameters import Parameters
     from .calibration import CalibrationResult, calibrate
     from .config import ModelConfig, load_config
-    from .ekf import Estimate, JerkEKF
-    from .ik import IKResult, solve_ik
-    from .model import MarkerModel
-    from .parameters import Parameters
-    from .smoother import Smoothed, rts_smooth
     from .sources import MarkerData, read_markers, simulate, write_markers
-    from .tracking import Track, track_recording
+    from .tracking.ekf import Estimate, JerkEKF
+    from .tracking.labelling import LabellingFilter
+    from .tracking.recording import Track, track_recording
+    from .tracking.smoother import Smoothed, rts_smooth
 
 _LAZY = {  # public name -> the submodule that defines it
-    "LabellingFilter": "assignment",
+    "LabellingFilter": "tracking",
     "CalibrationResult": "calibration",
     "calibrate": "calibration",
     "ModelConfig": "config",
     "load_config": "config",
-    "Estimate": "ekf",
-    "JerkEKF": "ekf",
-    "IKResult": "ik",
-    "solve_ik": "ik",
-    "MarkerModel": "model",
-    "Parameters": "parameters",
-    "Smoothed": "smoother",
-    "rts_smooth": "smoother",
+    "Estimate": "tracking",
+    "JerkEKF": "tracking",
+    "IKResult": "body",
+    "solve_ik": "body",
+    "MarkerModel": "body",
+    "Parameters": "body",
+    "Smoothed": "tracking",
+    "rts_smooth": "tracking",
     "MarkerData": "sources",
     "read_markers": "sources",
     "simulate": "sources",

@@ -25,9 +25,9 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from .body.joints import ANGLE_DISPLAY, LENGTH_DISPLAY
+from .body.model import MarkerModel
 from .errors import ArticError
-from .joints import ANGLE_DISPLAY, LENGTH_DISPLAY
-from .model import MarkerModel
 from .sources.base import atomic_output
 
 Array = npt.NDArray[np.float64]

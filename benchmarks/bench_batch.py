@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from artic_est.model import MarkerModel
+from artic_est.body.model import MarkerModel
 from artic_est.sources.files import write_markers
 from artic_est.sources.sim import simulate
 

@@ -34,9 +34,9 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
-from artic_est.ekf import JerkEKF
 from artic_est.sources.sim import simulate
-from artic_est.tracking import tune_jerk_psd
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.recording import tune_jerk_psd
 
 import scenes
 from timing import Stats, command_line, compare, save, table

@@ -51,11 +51,11 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from artic_est import MarkerData, simulate  # noqa: E402
+from artic_est.body.model import MarkerModel  # noqa: E402
 from artic_est.calibration import calibrate  # noqa: E402
+from artic_est.calibration.identifiability import told_part  # noqa: E402
 from artic_est.cli import TUNE_SECONDS  # noqa: E402
-from artic_est.identifiability import told_part  # noqa: E402
-from artic_est.model import MarkerModel  # noqa: E402
-from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd  # noqa: E402
+from artic_est.tracking.recording import track_recording, tracking_errors, tune_jerk_psd  # noqa: E402
 
 from timing import save_json  # noqa: E402
 

@@ -36,9 +36,9 @@ import sys  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from artic_est.body.model import MarkerModel  # noqa: E402
 from artic_est.calibration import calibrate  # noqa: E402
-from artic_est.identifiability import frame_information  # noqa: E402
-from artic_est.model import MarkerModel  # noqa: E402
+from artic_est.calibration.identifiability import frame_information  # noqa: E402
 from artic_est.sources import simulate  # noqa: E402
 
 from timing import save_json  # noqa: E402

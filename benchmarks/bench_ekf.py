@@ -22,12 +22,12 @@ import time
 import numba
 import numpy as np
 
-import artic_est.ekf as ekf_module
-from artic_est.ekf import JerkEKF
+import artic_est.tracking.ekf as ekf_module
 from artic_est.kernels import jerk_transition
-from artic_est.smoother import rts_smooth
 from artic_est.sources.sim import simulate
-from artic_est.tracking import filter_recording, smoothed_track, track_recording, tracking_errors
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.recording import filter_recording, smoothed_track, track_recording, tracking_errors
+from artic_est.tracking.smoother import rts_smooth
 
 import scenes
 from timing import Replay, Stats, command_line, compare, measure, save, table
@@ -94,7 +94,7 @@ MODEL_CALLS = ("kinematics", "integrate", "difference", "clip")
 
 
 def kernel_names() -> list[str]:
-    """The compiled (numba) kernels artic_est.ekf calls; they may mutate their array arguments."""
+    """The compiled (numba) kernels artic_est.tracking.ekf calls; they may mutate their array arguments."""
     return [name for name, obj in vars(ekf_module).items() if isinstance(obj, numba.core.registry.CPUDispatcher)]
 
 
@@ -130,7 +130,7 @@ def capture_cycle(filt: JerkEKF, replay: Replay) -> dict[str, list[tuple[tuple, 
 def bench_parts(model, args, cycle_us: float) -> list[list]:
     """Median µs of each call one cycle makes, replayed alone with its captured arguments; the rest is Python glue.
 
-    Every numba kernel artic_est.ekf calls is captured. Kernels may mutate their arrays, so these
+    Every numba kernel artic_est.tracking.ekf calls is captured. Kernels may mutate their arrays, so these
     are restored before each call (the copy is timed apart and subtracted).
     """
     data, _ = recording(model)

@@ -37,15 +37,15 @@ from pathlib import Path
 
 import numpy as np
 
+from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
+from artic_est.calibration.poses import seed_poses
 from artic_est.config import MarkerConfig
-from artic_est.ekf import JerkEKF
-from artic_est.model import MarkerModel
-from artic_est.poses import seed_poses
 from artic_est.sources import read_markers
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
-from artic_est.tracking import track_recording, tune_jerk_psd
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.recording import track_recording, tune_jerk_psd
 
 from timing import Replay, Stats, command_line, measure, save_json, table
 

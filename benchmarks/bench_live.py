@@ -39,13 +39,13 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from artic_est.ekf import JerkEKF  # noqa: E402
-from artic_est.model import MarkerModel, plugin_config_path  # noqa: E402
+from artic_est.body.model import MarkerModel, plugin_config_path  # noqa: E402
 from artic_est.publish.udp import UdpPublisher  # noqa: E402
 from artic_est.sources.sim import simulate  # noqa: E402
 from artic_est.sources.udp import UdpSource  # noqa: E402
 from artic_est.sources.udp_sender import stream_markers  # noqa: E402
-from artic_est.tracking import filter_recording, filter_source  # noqa: E402
+from artic_est.tracking.ekf import JerkEKF  # noqa: E402
+from artic_est.tracking.recording import filter_recording, filter_source  # noqa: E402
 
 from timing import save_json  # noqa: E402
 

@@ -14,9 +14,9 @@ import argparse
 
 import numpy as np
 
-from artic_est.model import MarkerModel
+from artic_est.body.model import MarkerModel
 from artic_est.sources.sim import simulate
-from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd
+from artic_est.tracking.recording import track_recording, tracking_errors, tune_jerk_psd
 
 from timing import save_json
 

@@ -1,4 +1,4 @@
-"""Unlabelled markers labelled by the filter (`artic_est.assignment`): accuracy and speed against labels.
+"""Unlabelled markers labelled by the filter (`artic_est.tracking.labelling`): accuracy and speed against labels.
 
 On simulated recordings (3 mm noise, 10 % occlusion) of the index finger and the hand plugin:
 
@@ -24,9 +24,9 @@ import argparse
 
 import numpy as np
 
-from artic_est.assignment import LabellingFilter
-from artic_est.ekf import JerkEKF
 from artic_est.sources.sim import simulate
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.labelling import LabellingFilter
 
 import scenes
 from timing import Replay, Stats, command_line, measure, save, table

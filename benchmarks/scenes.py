@@ -20,8 +20,8 @@ import tempfile
 from functools import lru_cache
 from pathlib import Path
 
-from artic_est.model import MarkerModel
-from artic_est.plugins import plugin_config_path, plugin_names
+from artic_est.body.model import MarkerModel
+from artic_est.body.plugins import plugin_config_path, plugin_names
 
 DOF_SWEEP = (4, 8, 12, 16, 20, 26)
 """Chain sizes of the DOF sweep."""

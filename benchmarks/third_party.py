@@ -32,7 +32,7 @@ import numpy as np
 import pinocchio as pin
 import yaml
 
-from artic_est.model import MarkerModel
+from artic_est.body.model import MarkerModel
 
 from scenes import _folder
 

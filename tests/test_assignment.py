@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from artic_est.assignment import LabellingFilter, label_recording
-from artic_est.assignment_search import match_points, search_assignment
-from artic_est.ekf import JerkEKF
+from artic_est.body.model import MarkerModel
 from artic_est.errors import TrackingError
 from artic_est.kernels import FORBIDDEN, assignment_costs
-from artic_est.model import MarkerModel
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.label_search import match_points, search_assignment
+from artic_est.tracking.labelling import LabellingFilter, label_recording
 
 from conftest import CHAIN_FLOATING, INDEX_FINGER, ROOT, assert_close
 
@@ -166,7 +166,7 @@ def test_the_real_glove_unlabelled_with_its_8_other_points_is_labelled_as_qualis
     strays here), on the model calibrated from the labelled frames: the filter's labels agree with Qualisys's."""
     from artic_est.calibration import calibrate
     from artic_est.sources.files import read_markers
-    from artic_est.tracking import tune_jerk_psd
+    from artic_est.tracking.recording import tune_jerk_psd
 
     glove = MarkerModel.from_yaml(ROOT / "plugins" / "hand" / "glove.yaml")
     raw = read_markers(REAL)

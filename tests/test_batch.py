@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from artic_est.batch import Options, run_batch
+from artic_est.batch.manifest import Trial
+from artic_est.batch.plan import Options, run_batch
+from artic_est.body.model import MarkerModel
 from artic_est.cli import main
-from artic_est.manifest import Trial
-from artic_est.model import MarkerModel
 from artic_est.sources import simulate, write_markers
 from artic_est.sources.base import MarkerData
 
@@ -369,12 +369,12 @@ def test_a_log_per_trial_says_what_track_would_and_why_a_trial_failed(tmp_path, 
     assert log[3].startswith("jerk_psd x ") and log[4].startswith("360 rows, ") and "markers used on average" in log[4]
     assert log[-2] == f"wrote {out / 't1.csv'}" and log[-1].startswith('result: {"status": "ok", "frames": 360')
     # an unexpected error: its traceback too
-    import artic_est.tracking
+    import artic_est.tracking.recording
 
     def broken(*args, **kwargs):
         raise ValueError("a bug")
 
-    monkeypatch.setattr(artic_est.tracking, "track_recording", broken)
+    monkeypatch.setattr(artic_est.tracking.recording, "track_recording", broken)
     assert main(["batch", "--config", FINGER, "--markers", str(trials / "t0.c3d"), "--out-dir", str(tmp_path / "bug")]) == 1
     log = (tmp_path / "bug" / "t0.log").read_text()
     assert "error: ValueError: a bug\nTraceback (most recent call last):" in log and "in track_one" in log
@@ -436,7 +436,7 @@ def test_a_rerun_keeps_a_shared_calibration_that_is_up_to_date(tmp_path, trials,
 def test_the_progress_bar_counts_trials_on_a_terminal_only():
     import io
 
-    from artic_est.batch_report import ProgressBar, TrialResult
+    from artic_est.batch.report import ProgressBar, TrialResult
 
     class Terminal(io.StringIO):
         def isatty(self) -> bool:

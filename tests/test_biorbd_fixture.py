@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from artic_est.model import MarkerModel
+from artic_est.body.model import MarkerModel
 from artic_est.sources.sim import simulate
-from artic_est.tracking import filter_recording, tracking_errors, tune_jerk_psd
+from artic_est.tracking.recording import filter_recording, tracking_errors, tune_jerk_psd
 
 FIXTURE = Path(__file__).resolve().parent / "fixtures" / "biorbd_index_finger.json"
 TUNE_S = 20.0

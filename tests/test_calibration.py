@@ -10,15 +10,15 @@ import pytest
 import yaml
 
 from artic_est import cli
+from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
+from artic_est.calibration.poses import Couplings, farthest_point_sampling, seed_poses
 from artic_est.calibration.problem import _Preconditioned, _Problem
 from artic_est.config import CouplingConfig
-from artic_est.ekf import coupling_rows
 from artic_est.errors import CalibrationError
-from artic_est.io import write_calibrated_yaml
-from artic_est.model import MarkerModel
-from artic_est.poses import Couplings, farthest_point_sampling, seed_poses
+from artic_est.files.angles import write_calibrated_yaml
 from artic_est.sources import MarkerData, simulate, write_markers
+from artic_est.tracking.ekf import coupling_rows
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, ROOT, assert_close
 

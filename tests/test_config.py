@@ -9,8 +9,8 @@ import yaml
 
 from artic_est.cli import main
 from artic_est.config import load_config
+from artic_est.config.urdf import read_urdf
 from artic_est.errors import ConfigError
-from artic_est.urdf import read_urdf
 
 from conftest import INDEX_FINGER, INDEX_FINGER_URDF
 

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from artic_est.ekf import JerkEKF
+from artic_est.body.model import MarkerModel
 from artic_est.errors import TrackingError
 from artic_est.kernels import gated_update, jerk_transition, predict_covariance
-from artic_est.model import MarkerModel
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
-from artic_est.tracking import filter_recording, track_recording, tracking_errors
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.recording import filter_recording, track_recording, tracking_errors
 
 from conftest import CHAIN_FLOATING, INDEX_FINGER, assert_close
 
@@ -365,7 +365,7 @@ def test_gate_threshold_is_the_chi_square_quantile(finger):
 
 
 def test_maximum_likelihood_tuning_follows_the_speed_of_the_motion(finger):
-    from artic_est.tracking import tune_jerk_psd
+    from artic_est.tracking.recording import tune_jerk_psd
 
     slow, slow_truth = simulate(finger, seconds=5.0, rate=480.0, occlusion=0.1, seed=8, speed=1.0)
     fast, _ = simulate(finger, seconds=5.0, rate=480.0, occlusion=0.1, seed=8, speed=3.0)

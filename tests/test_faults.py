@@ -11,14 +11,14 @@ import dataclasses
 import numpy as np
 import pytest
 
+from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
-from artic_est.ekf import JerkEKF
-from artic_est.model import MarkerModel
-from artic_est.smoother import fall_back_to_filter, rts_smooth
 from artic_est.sources.base import MarkerData
 from artic_est.sources.files import read_markers
 from artic_est.sources.sim import simulate
-from artic_est.tracking import filter_recording, track_recording, tracking_errors
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.recording import filter_recording, track_recording, tracking_errors
+from artic_est.tracking.smoother import fall_back_to_filter, rts_smooth
 
 from conftest import INDEX_FINGER, ROOT
 

@@ -8,12 +8,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.cli import main
-from artic_est.model import MarkerModel
 from artic_est.sources import read_markers
 from artic_est.sources.sim import simulate
-from artic_est.tracking import track_recording, tracking_errors
+from artic_est.tracking.recording import track_recording, tracking_errors
 
 from conftest import ROOT, assert_close
 

@@ -6,8 +6,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from artic_est.ik import align_base, rigid_alignment, solve_ik
-from artic_est.model import MarkerModel
+from artic_est.body.ik import align_base, rigid_alignment, solve_ik
+from artic_est.body.model import MarkerModel
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
 

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import yaml
 
+from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.config import CouplingConfig
 from artic_est.errors import ArticError, ConfigError, TrackingError
-from artic_est.io import angle_columns, calibrated_config_dict, write_angles, write_calibrated_yaml
-from artic_est.model import MarkerModel
+from artic_est.files.angles import angle_columns, calibrated_config_dict, write_angles, write_calibrated_yaml
 from artic_est.plots import read_angles
-from artic_est.tracking import Track
+from artic_est.tracking.recording import Track
 
 from conftest import CHAIN, CHAIN_FLOATING, assert_close
 

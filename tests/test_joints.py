@@ -9,9 +9,9 @@ import pinocchio as pin
 import pytest
 import yaml
 
-from artic_est.ekf import joint_limits, max_variances
-from artic_est.joints import DISPLAY, JointTable
-from artic_est.model import MarkerModel
+from artic_est.body.joints import DISPLAY, JointTable
+from artic_est.body.model import MarkerModel
+from artic_est.tracking.ekf import joint_limits, max_variances
 
 from conftest import assert_close
 

@@ -10,12 +10,12 @@ import sys
 import numpy as np
 import pytest
 
+from artic_est.body.model import MarkerModel
 from artic_est.cli import main
-from artic_est.model import MarkerModel
 from artic_est.sources.natnet_server import NatNetServer
 from artic_est.sources.qtm_server import QtmServer
 from artic_est.sources.sim import simulate
-from artic_est.tracking import Track, filter_recording, tracking_errors
+from artic_est.tracking.recording import Track, filter_recording, tracking_errors
 
 from conftest import INDEX_FINGER
 

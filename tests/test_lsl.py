@@ -23,16 +23,16 @@ from xml.etree import ElementTree
 import numpy as np
 import pytest
 
-from artic_est.ekf import JerkEKF
+from artic_est.body.model import MarkerModel
 from artic_est.errors import MarkerDataError
-from artic_est.io import angle_columns
-from artic_est.model import MarkerModel
+from artic_est.files.angles import angle_columns
 from artic_est.publish.lsl import LslPublisher, estimate_channel_names
 from artic_est.sources.lsl import LslSource, parse_lsl_url
 from artic_est.sources.lsl_channels import channel_layout
 from artic_est.sources.lsl_sender import stream_lsl
 from artic_est.sources.sim import simulate
-from artic_est.tracking import Track, filter_recording, filter_source, tracking_errors
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.recording import Track, filter_recording, filter_source, tracking_errors
 
 from conftest import CHAIN_FLOATING, IN_CI, INDEX_FINGER, ROOT, assert_close
 
@@ -391,7 +391,7 @@ def test_in_process_tracking_over_lsl(pylsl, finger: MarkerModel) -> None:
 
 SENDER = """
 import json, sys
-from artic_est.model import MarkerModel
+from artic_est.body.model import MarkerModel
 from artic_est.sources.lsl_sender import stream_lsl
 from artic_est.sources.sim import simulate
 model = MarkerModel.from_yaml(sys.argv[1])

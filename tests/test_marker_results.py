@@ -18,10 +18,11 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 import artic_est.sources.files as marker_files
+from artic_est.body.model import MarkerModel
 from artic_est.cli import main
 from artic_est.errors import ArticError, TrackingError
-from artic_est.io import write_angles
-from artic_est.marker_results import (
+from artic_est.files.angles import write_angles
+from artic_est.files.marker_results import (
     check_filled_path,
     check_frame_grid,
     fill_markers,
@@ -32,9 +33,8 @@ from artic_est.marker_results import (
     write_filled,
     write_results_c3d,
 )
-from artic_est.model import MarkerModel
 from artic_est.sources import MarkerData, read_markers, simulate, write_markers
-from artic_est.tracking import Track, track_recording
+from artic_est.tracking.recording import Track, track_recording
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
 
@@ -364,8 +364,8 @@ def test_cli_refuses_bad_outputs_before_any_work(tmp_path, capsys, recording, ex
 
 
 def test_batch_writes_a_c3d_of_results_per_trial(tmp_path, recording):
-    from artic_est.batch import Options, run_batch
-    from artic_est.manifest import Trial
+    from artic_est.batch.manifest import Trial
+    from artic_est.batch.plan import Options, run_batch
 
     markers, data = recording
     trial = Trial("walk_01", str(markers), str(INDEX_FINGER), None)

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from artic_est.model import MarkerModel
-from artic_est.plugins import plugin_names
+from artic_est.body.model import MarkerModel
+from artic_est.body.plugins import plugin_names
 
 from conftest import INDEX_FINGER, INDEX_FINGER_URDF, MODELS, assert_close
 

@@ -11,8 +11,8 @@ import time
 import numpy as np
 import pytest
 
+from artic_est.body.model import MarkerModel
 from artic_est.errors import MarkerDataError
-from artic_est.model import MarkerModel
 from artic_est.sources.base import MarkerData
 from artic_est.sources.natnet import NatNetSource
 from artic_est.sources.natnet_markers import MarkerMap, frame_points
@@ -29,7 +29,7 @@ from artic_est.sources.natnet_protocol import (
 )
 from artic_est.sources.natnet_server import NatNetServer, serve_natnet
 from artic_est.sources.sim import simulate
-from artic_est.tracking import filter_recording, filter_source, tracking_errors
+from artic_est.tracking.recording import filter_recording, filter_source, tracking_errors
 
 from conftest import INDEX_FINGER, assert_close
 

@@ -13,12 +13,12 @@ import pinocchio as pin
 import pytest
 from scipy.spatial.transform import Rotation
 
+from artic_est.body.model import MarkerModel
 from artic_est.cli import main
-from artic_est.io import write_angles
-from artic_est.model import MarkerModel
-from artic_est.opensim_files import base_euler_xyz, euler_xyz_from_body_rate, write_mot, write_sto
+from artic_est.files.angles import write_angles
+from artic_est.files.opensim import base_euler_xyz, euler_xyz_from_body_rate, write_mot, write_sto
 from artic_est.sources import simulate, write_markers
-from artic_est.tracking import Track, track_recording
+from artic_est.tracking.recording import Track, track_recording
 
 from conftest import CHAIN_FLOATING, assert_close
 

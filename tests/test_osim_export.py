@@ -15,15 +15,15 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.cli import main
-from artic_est.io import write_calibrated_yaml
-from artic_est.model import MarkerModel
-from artic_est.opensim_files import write_mot
-from artic_est.osim_export import BODY_INERTIA_KG_M2, BODY_MASS_KG, write_osim
+from artic_est.files.angles import write_calibrated_yaml
+from artic_est.files.opensim import write_mot
+from artic_est.files.osim_export import BODY_INERTIA_KG_M2, BODY_MASS_KG, write_osim
 from artic_est.sources.files import write_markers
 from artic_est.sources.sim import simulate
-from artic_est.tracking import Track, track_recording
+from artic_est.tracking.recording import Track, track_recording
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
 
@@ -263,7 +263,7 @@ def test_bad_osim_paths_are_refused_before_any_work(tmp_path, capsys, monkeypatc
     if case == "a_folder":
         target.mkdir()
     if case == "not_writable":  # root may write anywhere: the permission is what the check asks for
-        monkeypatch.setattr("artic_est.osim_export.os.access", lambda path, mode: False)
+        monkeypatch.setattr("artic_est.files.osim_export.os.access", lambda path, mode: False)
     # the config does not exist: an error about it would mean the model was read before the path was checked
     assert main(["export", "--config", str(tmp_path / "absent.yaml"), "--osim", str(target)]) == 2
     line = one_error_line(capsys)

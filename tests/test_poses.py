@@ -7,10 +7,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from artic_est.config import CouplingConfig
-from artic_est.ik import solve_ik
-from artic_est.model import MarkerModel
-from artic_est.poses import (
+from artic_est.body.ik import solve_ik
+from artic_est.body.model import MarkerModel
+from artic_est.calibration.poses import (
     Couplings,
     farthest_point_sampling,
     fit_poses,
@@ -22,6 +21,7 @@ from artic_est.poses import (
     seed_poses,
     select_frames,
 )
+from artic_est.config import CouplingConfig
 
 from conftest import CHAIN, CHAIN_FLOATING, assert_close
 

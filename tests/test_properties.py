@@ -8,10 +8,10 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from artic_est.ekf import JerkEKF
+from artic_est.body.model import MarkerModel
 from artic_est.kernels import gated_update
-from artic_est.model import MarkerModel
 from artic_est.sources.sim import simulate
+from artic_est.tracking.ekf import JerkEKF
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, ROOT, assert_close
 

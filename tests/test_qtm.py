@@ -11,15 +11,15 @@ import xml.etree.ElementTree as ElementTree
 import numpy as np
 import pytest
 
+from artic_est.body.model import MarkerModel
 from artic_est.errors import MarkerDataError
-from artic_est.model import MarkerModel
 from artic_est.sources import qtm
 from artic_est.sources.base import MarkerData
 from artic_est.sources.qtm import QtmSource
 from artic_est.sources.qtm_protocol import parse_qtm_url
 from artic_est.sources.qtm_server import QtmServer, serve_qtm
 from artic_est.sources.sim import simulate
-from artic_est.tracking import filter_recording, filter_source, tracking_errors
+from artic_est.tracking.recording import filter_recording, filter_source, tracking_errors
 
 from conftest import INDEX_FINGER, assert_close
 

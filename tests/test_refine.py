@@ -8,16 +8,16 @@ import numpy as np
 import pytest
 import yaml
 
+from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
-from artic_est.ekf import JerkEKF
+from artic_est.calibration.identifiability import DEFAULT_THRESHOLD, frame_information, told_part
+from artic_est.calibration.recording import _run, fit_recording
 from artic_est.errors import CalibrationError, ConfigError
-from artic_est.identifiability import DEFAULT_THRESHOLD, frame_information, told_part
-from artic_est.io import write_calibrated_yaml
-from artic_est.model import MarkerModel
-from artic_est.recording_calibration import _run, fit_recording
-from artic_est.refine import ParameterEKF
+from artic_est.files.angles import write_calibrated_yaml
 from artic_est.sources import simulate
-from artic_est.tracking import track_recording, tracking_errors, tune_jerk_psd
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.parameter_ekf import ParameterEKF
+from artic_est.tracking.recording import track_recording, tracking_errors, tune_jerk_psd
 
 from conftest import INDEX_FINGER, assert_close
 

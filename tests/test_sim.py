@@ -8,9 +8,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from artic_est.body.model import MarkerModel
 from artic_est.cli import main
 from artic_est.errors import MarkerDataError
-from artic_est.model import MarkerModel
 from artic_est.sources import SimulatedSource, Truth, read_markers, read_truth, simulate, write_truth
 from artic_est.sources.sim import OUTLIER_M, SWAP_S, TRUTH_KEYS, truth_path
 

@@ -7,8 +7,8 @@ import csv
 import numpy as np
 import pytest
 
+from artic_est.body.model import MarkerModel
 from artic_est.cli import main
-from artic_est.model import MarkerModel
 from artic_est.sources import simulate, write_markers
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import truth_path, write_truth

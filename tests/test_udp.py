@@ -14,15 +14,15 @@ import time
 import numpy as np
 import pytest
 
+from artic_est.body.model import MarkerModel
 from artic_est.cli import main
-from artic_est.ekf import JerkEKF
 from artic_est.errors import MarkerDataError
-from artic_est.model import MarkerModel
 from artic_est.publish.udp import UdpPublisher, decode_estimate
 from artic_est.sources.sim import simulate
 from artic_est.sources.udp import MalformedDatagram, UdpSource, decode_frame, encode_frame, parse_udp_url
 from artic_est.sources.udp_sender import stream_markers
-from artic_est.tracking import filter_recording, filter_source, tracking_errors
+from artic_est.tracking.ekf import JerkEKF
+from artic_est.tracking.recording import filter_recording, filter_source, tracking_errors
 
 from conftest import INDEX_FINGER, ROOT, assert_close
 
@@ -292,7 +292,7 @@ def test_junk_datagrams_do_not_keep_an_idle_stream_open() -> None:
 
 @pytest.mark.timeout(60)
 def test_unlabelled_points_over_udp_are_labelled_by_the_filter(finger: MarkerModel) -> None:
-    from artic_est.assignment import LabellingFilter, labelled_frames
+    from artic_est.tracking.labelling import LabellingFilter, labelled_frames
 
     data, truth = simulate(finger, seconds=1.0, rate=480, noise=0.003, occlusion=0.2, seed=8)
     rng = np.random.default_rng(8)

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from artic_est.body.model import MarkerModel
+from artic_est.config.urdf import read_urdf
 from artic_est.errors import ConfigError
-from artic_est.model import MarkerModel
-from artic_est.urdf import read_urdf
 
 from conftest import INDEX_FINGER_URDF, ROOT, assert_close
 

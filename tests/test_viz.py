@@ -17,11 +17,11 @@ import numpy as np
 import pytest
 import umsgpack
 
+from artic_est.body.model import MarkerModel
 from artic_est.cli import main
 from artic_est.errors import ArticError
-from artic_est.model import MarkerModel
 from artic_est.sources.sim import simulate
-from artic_est.tracking import filter_recording
+from artic_est.tracking.recording import filter_recording
 from artic_est.viz import (
     COLORS,
     DISPLAY_HZ,

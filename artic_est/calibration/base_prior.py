@@ -8,9 +8,9 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from ..body.ik import align_base, solve_ik
+from ..body.model import MarkerModel
 from ..config import vec3
-from ..ik import align_base, solve_ik
-from ..model import MarkerModel
 
 Array = npt.NDArray[np.float64]
 

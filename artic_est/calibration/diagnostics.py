@@ -12,7 +12,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
 
-from ..model import MarkerModel
+from ..body.model import MarkerModel
 from .problem import _Problem
 
 Array = npt.NDArray[np.float64]

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from ..body.model import MarkerModel
 from ..errors import CalibrationError
-from ..model import MarkerModel
-from ..poses import DEFAULT_FRAMES, Progress, min_visible_markers, seed_poses, select_frames
+from .poses import DEFAULT_FRAMES, Progress, min_visible_markers, seed_poses, select_frames
 
 Array = npt.NDArray[np.float64]
 

@@ -13,13 +13,13 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from ..body.model import MarkerModel
 from ..errors import CalibrationError
-from ..identifiability import identifiable_covariance
-from ..model import MarkerModel
-from ..poses import Progress
 from .base_prior import _base_prior_from_data
 from .diagnostics import _joint_diagnostics, _marker_noise, _marker_rms, _noise_ratio
+from .identifiability import identifiable_covariance
 from .inputs import _check_markers, _frame_indices
+from .poses import Progress
 from .posterior import _at_bound, _posterior, _prior_decided
 from .problem import _Problem
 from .result import CalibrationResult, calibrated_model
@@ -74,7 +74,7 @@ def calibrate(
         CalibrationError: bad input, in one line (shape, inf, no data, too few observations).
     """
     if isinstance(frames, str) and frames == "all" and times is not None:
-        from ..recording_calibration import calibrate_recording  # it builds on this function
+        from .recording import calibrate_recording  # it builds on this function
 
         return calibrate_recording(model, markers, times, robust, robust_scale_m, progress, max_iterations, min_range_rad)
     start = time.perf_counter()

@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from ..identifiability import Direction, prior_decided_directions
-from ..model import MarkerModel
-from ..parameters import Parameters
+from ..body.model import MarkerModel
+from ..body.parameters import Parameters
+from .identifiability import Direction, prior_decided_directions
 from .problem import _Problem
 
 Array = npt.NDArray[np.float64]

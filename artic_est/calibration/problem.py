@@ -15,8 +15,8 @@ import pinocchio as pin
 import scipy.linalg
 import scipy.sparse
 
-from ..model import MarkerModel
-from ..poses import Couplings, fit_poses, integrate_poses, limited_joints, marker_positions
+from ..body.model import MarkerModel
+from .poses import Couplings, fit_poses, integrate_poses, limited_joints, marker_positions
 
 Array = npt.NDArray[np.float64]
 

@@ -10,10 +10,10 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from ..body.joints import DISPLAY
+from ..body.model import MarkerModel
 from ..config import vec3
-from ..identifiability import Direction
-from ..joints import DISPLAY
-from ..model import MarkerModel
+from .identifiability import Direction
 
 Array = npt.NDArray[np.float64]
 

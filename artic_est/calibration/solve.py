@@ -20,8 +20,8 @@ import numpy.typing as npt
 import scipy.sparse
 from scipy.optimize import least_squares
 
-from ..identifiability import told_part
-from ..poses import SEED_ITERATIONS, Progress, farthest_point_sampling, pose_features
+from .identifiability import told_part
+from .poses import SEED_ITERATIONS, Progress, farthest_point_sampling, pose_features
 from .problem import _Preconditioned, _Problem
 
 Array = npt.NDArray[np.float64]

@@ -47,11 +47,11 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
 @command("batch", "track many recordings (a glob or a manifest), calibrated if asked, in parallel; a summary.csv of them all",
          _batch_arguments)
 def run_batch_command(args: argparse.Namespace) -> int:
-    from ..batch import Options, parse_jobs, run_batch
-    from ..batch_report import UP_TO_DATE, ProgressBar
+    from ..batch.manifest import glob_trials, read_manifest
+    from ..batch.plan import Options, parse_jobs, run_batch
+    from ..batch.report import UP_TO_DATE, ProgressBar
+    from ..body.model import plugin_config_path
     from ..kernels import compiled
-    from ..manifest import glob_trials, read_manifest
-    from ..model import plugin_config_path
 
     jobs = parse_jobs(args.jobs)
     if args.output_hz is not None and not args.output_hz > 0:

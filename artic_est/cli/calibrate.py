@@ -50,7 +50,7 @@ def calibration_progress(stage: str, done: int, total: int) -> None:
 @command("calibrate", "fit base pose, segment lengths and marker offsets to a recording; write a calibrated YAML", _calibrate_arguments)
 def run_calibrate(args: argparse.Namespace) -> int:
     from ..calibration import calibrate
-    from ..io import check_output_path, write_calibrated_yaml
+    from ..files.angles import check_output_path, write_calibrated_yaml
 
     model = load_model(args)
     check_output_path(args.out)

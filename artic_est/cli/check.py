@@ -14,7 +14,7 @@ def _fmt(x: float | None, scale: float = 1.0, width: int = 8, digits: int = 1) -
 
 def print_description(info: dict) -> None:
     """A readable table of `describe`'s output: limits in degrees, offsets in mm."""
-    from ..joints import DISPLAY
+    from ..body.joints import DISPLAY
 
     p = print
     p(f"model {info['name']}: {info['urdf']}")
@@ -52,8 +52,8 @@ def _check_arguments(parser: argparse.ArgumentParser) -> None:
 
 @command("check", "validate a model and print its joints, markers and parameters", _check_arguments)
 def run_check(args: argparse.Namespace) -> int:
-    from ..description import describe
-    from ..identifiability import prior_decided_directions
+    from ..body.description import describe
+    from ..calibration.identifiability import prior_decided_directions
 
     model = load_model(args)
     info = describe(model)

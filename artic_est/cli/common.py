@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 from ..errors import ArticError
 
 if TYPE_CHECKING:  # the heavy modules load in the commands that use them: --help stays fast
-    from ..model import MarkerModel
+    from ..body.model import MarkerModel
 
 Arguments = Callable[[argparse.ArgumentParser], None]
 Runner = Callable[[argparse.Namespace], int]
@@ -52,7 +52,7 @@ def add_reading_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_model(args: argparse.Namespace) -> MarkerModel:
     """The model the --config / --urdf / --plugin flags name."""
-    from ..model import MarkerModel, plugin_config_path
+    from ..body.model import MarkerModel, plugin_config_path
 
     if getattr(args, "config", None):
         return MarkerModel.from_yaml(args.config)
@@ -81,8 +81,8 @@ def labelled(model: MarkerModel, data, hint: bool):
     The pass runs twice: the first with the config's motion model, the second with it tuned to the
     first's labels (a motion model too slow for the recording gates markers the labelling needs).
     """
-    from ..assignment import label_recording
-    from ..tracking import tune_jerk_psd
+    from ..tracking.labelling import label_recording
+    from ..tracking.recording import tune_jerk_psd
 
     first, _ = label_recording(model, data, hint=hint)
     tuned, _ = tune_jerk_psd(model, first.head(TUNE_SECONDS))

@@ -17,7 +17,7 @@ def _export_arguments(parser: argparse.ArgumentParser) -> None:
 
 @command("export", "write the model as an OpenSim model (.osim) for OpenSim's tools and our .mot files", _export_arguments)
 def run_export(args: argparse.Namespace) -> int:
-    from ..osim_export import check_osim_path, write_osim
+    from ..files.osim_export import check_osim_path, write_osim
 
     check_osim_path(args.osim)  # refused before any work
     names = write_osim(load_model(args), args.osim, clamped=args.clamped)

@@ -27,8 +27,8 @@ from .common import (
 if TYPE_CHECKING:  # the heavy modules load in the commands that use them: --help stays fast
     import numpy as np
 
-    from ..model import MarkerModel
-    from ..tracking import Track
+    from ..body.model import MarkerModel
+    from ..tracking.recording import Track
     from ..viz import LiveView, MeshcatServer
 
 EMBEDDED_DEMO: dict[str, Any] = {"seconds": 10.0, "rate": 480.0, "noise": 0.003, "occlusion": 0.1, "seed": 0}
@@ -61,9 +61,9 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
 
 def print_track_summary(model: MarkerModel, track: Track, errors: np.ndarray | None) -> None:
     """The speed and markers used (a gating warning on stderr), then per tangent coordinate its RMSE (deg or mm) and 2σ coverage."""
-    from ..batch_report import track_summary_lines
-    from ..joints import DISPLAY
-    from ..scoring import score_track
+    from ..batch.report import track_summary_lines
+    from ..body.joints import DISPLAY
+    from ..tracking.scoring import score_track
 
     speed, *warnings = track_summary_lines(model, track)
     print(speed)
@@ -79,14 +79,14 @@ def print_track_summary(model: MarkerModel, track: Track, errors: np.ndarray | N
 
 @command("track", "estimate joint angles from markers (the main job)", _track_arguments)
 def run_track(args: argparse.Namespace) -> int:
-    from ..io import check_angles_path, write_angles
+    from ..files.angles import check_angles_path, write_angles
     from ..sources.sim import read_truth, simulate, truth_path
-    from ..tracking import check_output_rate, track_recording, tracking_errors, tune_jerk_psd
+    from ..tracking.recording import check_output_rate, track_recording, tracking_errors, tune_jerk_psd
 
     check_angles_path(args.out)  # outputs and rates refused before any work
     per_frame = ([f"--out {args.out}"] if args.out.lower().endswith(".c3d") else []) + ([f"--filled {args.filled}"] if args.filled else [])
     if args.filled:
-        from ..marker_results import check_filled_path
+        from ..files.marker_results import check_filled_path
 
         check_filled_path(args.filled, keep=(args.out, args.markers))
     if args.source and per_frame:
@@ -115,7 +115,7 @@ def run_track(args: argparse.Namespace) -> int:
     if not args.markers and (args.unlabelled or args.relabel):
         data = labelled(model, data, args.relabel)
     if per_frame:
-        from ..marker_results import check_frame_grid
+        from ..files.marker_results import check_frame_grid
 
         for what in per_frame:
             check_frame_grid(model, data.times, args.output_hz, what)  # one row per marker frame: before any work
@@ -131,7 +131,7 @@ def run_track(args: argparse.Namespace) -> int:
     write_angles(args.out, model, result, args.degrees, data=data)
     print(f"wrote {args.out}")
     if args.filled:
-        from ..marker_results import fill_markers, filled_flags_path, write_filled
+        from ..files.marker_results import fill_markers, filled_flags_path, write_filled
 
         filled = fill_markers(model, result, data)
         write_filled(args.filled, filled)
@@ -231,11 +231,11 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     """track --source URL: filter the live frames until SIGINT / SIGTERM / --seconds / idle, then write."""
     import threading
 
-    from ..ekf import JerkEKF
-    from ..io import write_angles
+    from ..files.angles import write_angles
     from ..publish.live import open_publisher
     from ..sources.live import open_source
-    from ..tracking import filter_source, make_filter
+    from ..tracking.ekf import JerkEKF
+    from ..tracking.recording import filter_source, make_filter
 
     stop = threading.Event()
     JerkEKF(model).warm_up()  # the compiled kernels loaded before the first frame
@@ -266,7 +266,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
             frames = source
             labeller = None
             if unlabelled or args.relabel:
-                from ..assignment import LabellingFilter, labelled_frames
+                from ..tracking.labelling import LabellingFilter, labelled_frames
 
                 labeller = LabellingFilter(ekf, hint=args.relabel)
                 frames = labelled_frames(labeller, source)
@@ -291,7 +291,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
 def finish_track(args: argparse.Namespace, model: MarkerModel, track, data, truth, viewers: Viewers) -> None:
     """After tracking: the figure (--plot) and the replay at real speed (--replay)."""
     if args.plot:
-        from ..io import angle_columns
+        from ..files.angles import angle_columns
         from ..plots import AnglesTable, plot_angles
 
         if truth is not None and tuple(truth.joints) != tuple(model.joint_names):

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 
 from ..errors import ConfigError
-from ..urdf import UrdfInfo, read_urdf
 from .checker import _Checker
 from .schema import (
     BASE_KEYS,
@@ -34,6 +33,7 @@ from .schema import (
     SegmentConfig,
     vec3,
 )
+from .urdf import UrdfInfo, read_urdf
 
 
 def parse_config(data: dict, path: Path | None) -> ModelConfig:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..urdf import UrdfInfo
+from .urdf import UrdfInfo
 
 DEFAULT_MARKER_STD_M = 0.003
 DEFAULT_OFFSET_STD_M = 0.01

@@ -1,4 +1,4 @@
-"""Compiled Rauch–Tung–Striebel step of the jerk model (the backward pass of `artic_est.smoother`)."""
+"""Compiled Rauch–Tung–Striebel step of the jerk model (the backward pass of `artic_est.tracking.smoother`)."""
 
 from __future__ import annotations
 

@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING, Protocol
 from ..sources.live import scheme
 
 if TYPE_CHECKING:
-    from ..ekf import Estimate
-    from ..model import MarkerModel
+    from ..body.model import MarkerModel
+    from ..tracking.ekf import Estimate
 
 PUBLISHERS = ("udp://HOST:PORT", "lsl://name=NAME")
 

@@ -1,7 +1,7 @@
 """Estimates published over Lab Streaming Layer (LSL): an outlet of one float64 sample per estimate.
 
 `LslPublisher` (``--publish lsl://name=NAME``) is an outlet of one float64 sample per estimate, the
-angle CSV's columns without ``time`` (`artic_est.io.angle_columns`), each channel described by
+angle CSV's columns without ``time`` (`artic_est.files.angles.angle_columns`), each channel described by
 ``desc/channels/channel`` with ``label``, ``unit`` (rad, m or none) and ``type`` (JointAngle,
 JointPosition, PositionX/Y/Z and OrientationA..D for a floating base's pose, Std, NIS, Count).
 Each sample is stamped with its estimate's time (+ an offset), so a tracker reading from LSL
@@ -21,8 +21,8 @@ from ..errors import MarkerDataError
 from ..sources.lsl import _import_pylsl, parse_lsl_url
 
 if TYPE_CHECKING:  # only named in annotations: the model and the filter load Pinocchio
-    from ..ekf import Estimate
-    from ..model import MarkerModel
+    from ..body.model import MarkerModel
+    from ..tracking.ekf import Estimate
 
 
 def _estimate_table(model: MarkerModel) -> tuple[list[str], list[str], list[str], dict[str, npt.NDArray[np.intp]]]:
@@ -52,7 +52,7 @@ def _estimate_table(model: MarkerModel) -> tuple[list[str], list[str], list[str]
         add(name, unit, "JointPosition" if prismatic else "JointAngle", "angle" if t.continuous[n] else "q", int(t.q_index[n]))
         add(f"{name}_std", unit, "Std", "std", int(t.v_index[n]))
     if model.floating:
-        from ..io import BASE_POSE_COLUMNS, BASE_STD_COLUMNS
+        from ..files.angles import BASE_POSE_COLUMNS, BASE_STD_COLUMNS
 
         pose_types = ("PositionX", "PositionY", "PositionZ", "OrientationB", "OrientationC", "OrientationD", "OrientationA")
         for i, (name, kind) in enumerate(zip(BASE_POSE_COLUMNS, pose_types)):
@@ -66,9 +66,9 @@ def _estimate_table(model: MarkerModel) -> tuple[list[str], list[str], list[str]
 
 
 def estimate_channel_names(model: MarkerModel) -> list[str]:
-    """The angle CSV's column names without time (`artic_est.io.angle_columns`), as read from it."""
-    from ..io import angle_columns
-    from ..tracking import Track
+    """The angle CSV's column names without time (`artic_est.files.angles.angle_columns`), as read from it."""
+    from ..files.angles import angle_columns
+    from ..tracking.recording import Track
 
     nv, m = model.nv, model.n_markers
     q = model.neutral()[None, :]

@@ -7,7 +7,7 @@ Estimate datagram (`UdpPublisher`), binary little-endian::
     8       float64         time of the estimate [s] (the marker frame's timestamp)
     16      uint32          nq
     20      uint32          nv
-    24      nq float64      q (Pinocchio's layout: see artic_est.model)
+    24      nq float64      q (Pinocchio's layout: see artic_est.body.model)
     ..      nv float64      q_std per tangent coordinate [rad] or [m]
     ..      float64         nis (normalised innovation squared; 0 without an update)
     ..      uint32          markers_used

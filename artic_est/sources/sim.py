@@ -33,8 +33,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..body.model import MarkerModel
 from ..errors import MarkerDataError
-from ..model import MarkerModel
 from .base import MarkerData
 from .sim_motion import _trajectory
 from .sim_truth import TRUTH_KEYS, Truth, read_truth, truth_path, write_truth

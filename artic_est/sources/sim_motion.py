@@ -12,8 +12,8 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
-from ..joints import JointTable
-from ..model import MarkerModel
+from ..body.joints import JointTable
+from ..body.model import MarkerModel
 
 Array = npt.NDArray[np.float64]
 

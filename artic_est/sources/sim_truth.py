@@ -25,7 +25,7 @@ class Truth:
 
     Attributes:
         time: Timestamps of shape (T,) in [s].
-        q: Configurations of shape (T, nq) (see `artic_est.model` for the layout).
+        q: Configurations of shape (T, nq) (see `artic_est.body.model` for the layout).
         qd: Tangent velocities of shape (T, nv): d/dt of pin.difference(q(t), q(t + dt)) / dt.
         qdd: Tangent accelerations of shape (T, nv), the time derivative of `qd`.
         joints: The tracked joint names (the floating base, if any, is q[0:7] and not listed).

@@ -6,7 +6,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from ..model import MarkerModel
+from ..body.model import MarkerModel
 
 Array = npt.NDArray[np.float64]
 

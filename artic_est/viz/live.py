@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from ..body.model import MarkerModel
 from ..errors import ArticError
-from ..model import MarkerModel
 from .playback import DISPLAY_HZ, _Pacer
 from .scene import Scene
 from .server import NICENESS, MeshcatServer

@@ -9,8 +9,8 @@ from collections.abc import Iterator
 import numpy as np
 import numpy.typing as npt
 
+from ..body.model import MarkerModel
 from ..errors import ArticError
-from ..model import MarkerModel
 from .scene import Scene
 
 Array = npt.NDArray[np.float64]

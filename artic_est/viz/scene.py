@@ -16,8 +16,8 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from ..body.model import MarkerModel
 from ..errors import ArticError
-from ..model import MarkerModel
 from .geometry import _translation, _y_to, ellipsoid_transform, fingertip_marker, position_covariance
 from .server import REPLY_TIMEOUT_MS, MeshcatServer
 from .wire import _pack_set_transform

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .model import MarkerModel
+from ..body.model import MarkerModel
 from .poses import Couplings
 
 Array = npt.NDArray[np.float64]

@@ -10,13 +10,13 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from ..body.model import MarkerModel
+from ..errors import TrackingError
+from ..kernels import predict_state
+from ..sources.base import MarkerData
 from .ekf import Estimate, JerkEKF, max_variances
-from .errors import TrackingError
-from .kernels import predict_state
-from .model import MarkerModel
-from .refine import ParameterEKF, refine_on_recording
+from .parameter_ekf import ParameterEKF
 from .smoother import Smoothed, fall_back_to_filter, rts_smooth, segment_bounds
-from .sources.base import MarkerData
 
 Array = npt.NDArray[np.float64]
 
@@ -253,7 +253,7 @@ def track_recording(
 
     Args:
         refine: First refine the model's parameters on the recording
-            (`refine.refine_on_recording` over its first `REFINE_SECONDS`, the prior
+            (`calibration.refine.refine_on_recording` over its first `REFINE_SECONDS`, the prior
             the model's calibration posterior), then track with them, carrying their posterior.
         consider: Carry the parameters' covariance (the model's `param_covariance`, e.g. from a
             calibrated YAML) into the filter (default: whenever the model has one, and with
@@ -261,6 +261,8 @@ def track_recording(
             uncertainty out).
     """
     if refine:
+        from ..calibration.refine import refine_on_recording  # a calibration on the recording first: the layer above, loaded when asked for
+
         head = data.head(REFINE_SECONDS)
         model = refine_on_recording(model, head.times, head.markers, **ekf_options)
     consider = (refine or model.param_covariance is not None) if consider is None else consider

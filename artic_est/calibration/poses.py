@@ -14,10 +14,10 @@ from collections.abc import Callable
 import numpy as np
 import numpy.typing as npt
 
-from .ekf import coupling_rows
-from .errors import CalibrationError
-from .ik import align_base
-from .model import MarkerModel
+from ..body.ik import align_base
+from ..body.model import MarkerModel
+from ..errors import CalibrationError
+from ..tracking.ekf import coupling_rows
 
 Array = npt.NDArray[np.float64]
 Progress = Callable[[str, int, int], None]

@@ -26,10 +26,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
-from .io import angle_columns
-from .model import MarkerModel
-from .sources.base import atomic_output
-from .tracking import Track
+from ..body.model import MarkerModel
+from ..sources.base import atomic_output
+from ..tracking.recording import Track
+from .angles import angle_columns
 
 BASE_TRANSLATION = ("base_tx", "base_ty", "base_tz")
 BASE_ROTATION = ("base_rx", "base_ry", "base_rz")

@@ -20,12 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from .assignment_search import CONFIDENT_RMS_SIGMAS, MATCH_SIGMAS, fit_labels, frame_from, match_points, search_assignment
+from ..body.model import MarkerModel
+from ..errors import TrackingError
+from ..kernels import assignment_costs, missing_age
+from ..sources.base import MarkerData
 from .ekf import Estimate, JerkEKF
-from .errors import TrackingError
-from .kernels import assignment_costs, missing_age
-from .model import MarkerModel
-from .sources.base import MarkerData
+from .label_search import CONFIDENT_RMS_SIGMAS, MATCH_SIGMAS, fit_labels, frame_from, match_points, search_assignment
 
 Array = npt.NDArray[np.float64]
 START_TRIES = 5

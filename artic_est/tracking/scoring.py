@@ -8,8 +8,8 @@ import numpy as np
 import numpy.typing as npt
 
 if TYPE_CHECKING:
-    from .model import MarkerModel
-    from .tracking import Track
+    from ..body.model import MarkerModel
+    from .recording import Track
 
 SETTLE_S = 1.0  # the filter's convergence from its first guess, left out of the scores [s]
 

@@ -22,10 +22,10 @@ import numpy as np
 import numpy.typing as npt
 from scipy.stats import chi2
 
-from .errors import TrackingError
-from .ik import solve_ik
-from .kernels import advance_euclidean, enforce_limits, gated_update, jerk_transition, persistent_gating, predict_state
-from .model import MarkerModel
+from ..body.ik import solve_ik
+from ..body.model import MarkerModel
+from ..errors import TrackingError
+from ..kernels import advance_euclidean, enforce_limits, gated_update, jerk_transition, persistent_gating, predict_state
 
 Array = npt.NDArray[np.float64]
 DEFAULT_GATE_PROBABILITY = 0.999

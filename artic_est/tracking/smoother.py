@@ -23,9 +23,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 import numpy.typing as npt
 
+from ..body.model import MarkerModel
+from ..kernels import rts_step
 from .ekf import History
-from .kernels import rts_step
-from .model import MarkerModel
 
 Array = npt.NDArray[np.float64]
 

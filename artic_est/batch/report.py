@@ -35,7 +35,7 @@ from typing import Any, TextIO
 import numpy as np
 import numpy.typing as npt
 
-from .sources.base import atomic_output
+from ..sources.base import atomic_output
 
 OK, UP_TO_DATE = "ok", "ok (up to date)"
 SETTINGS, RESULT, SECTION = "settings: ", "result: ", "== "
@@ -176,8 +176,8 @@ def plot_trial(path: str, title: str, model, track, rms_m: Mapping[str, float], 
         frame_time: (T,) marker frames' times [s].
         frame_used: (T,) markers used per frame.
     """
-    from .io import angle_columns
-    from .plots import AnglesTable, draw_angle, draw_markers_used, new_figure, plot_units, save_figure
+    from ..files.angles import angle_columns
+    from ..plots import AnglesTable, draw_angle, draw_markers_used, new_figure, plot_units, save_figure
 
     joints = len(model.joint_names)
     columns = 1 if joints <= 6 else 2 if joints <= 16 else 3

@@ -6,7 +6,7 @@ import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 MARKER_PREFIX = "marker_"
 MOVABLE_TYPES = ("revolute", "continuous", "prismatic")

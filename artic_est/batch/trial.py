@@ -20,12 +20,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .batch_report import OK, SECTION, TrialResult, plot_trial, track_summary_lines
-from .errors import ArticError
+from ..errors import ArticError
 from .manifest import Trial, load_model
+from .report import OK, SECTION, TrialResult, plot_trial, track_summary_lines
 
 if TYPE_CHECKING:  # batch imports this module
-    from .batch import Options
+    from .plan import Options
 
 
 def _reason(error: Exception) -> str:
@@ -35,7 +35,7 @@ def _reason(error: Exception) -> str:
 
 def _read(path: str, model, options: Options):
     """A recording matched to the model's markers, refused as `track` refuses it (nothing seen, implausible scale)."""
-    from .sources.files import check_scale, check_visible, read_markers
+    from ..sources.files import check_scale, check_visible, read_markers
 
     data = read_markers(path, names=model.marker_names, allow_truncated=options.allow_truncated)
     check_visible(data, path)
@@ -75,8 +75,8 @@ def calibrate_one(job: Solve, options: Options) -> tuple[str, float, tuple[str, 
     start = time.perf_counter()
     lines: list[str] = []
     try:
-        from .calibration import calibrate
-        from .io import write_calibrated_yaml
+        from ..calibration import calibrate
+        from ..files.angles import write_calibrated_yaml
 
         with _warnings_into(lines):
             model = load_model(job.model)
@@ -143,8 +143,8 @@ def track_one(job: tuple[Trial, str, str, str | None], options: Options) -> Tria
     start = time.perf_counter()
     lines = [f"{SECTION}tracking {trial.markers} on {model_path}"]
     try:
-        from .io import write_angles
-        from .tracking import check_output_rate, track_recording, tune_jerk_psd
+        from ..files.angles import write_angles
+        from ..tracking.recording import check_output_rate, track_recording, tune_jerk_psd
 
         with _warnings_into(lines):
             model = load_model(model_path)

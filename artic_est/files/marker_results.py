@@ -47,13 +47,13 @@ from typing import NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from .errors import ArticError, TrackingError
-from .io import angle_columns, check_output_path
-from .model import MarkerModel
-from .opensim_files import base_euler_xyz
-from .sources.base import MarkerData, atomic_output
-from .sources.c3d import write_c3d_points
-from .tracking import Track, output_times
+from ..body.model import MarkerModel
+from ..errors import ArticError, TrackingError
+from ..sources.base import MarkerData, atomic_output
+from ..sources.c3d import write_c3d_points
+from ..tracking.recording import Track, output_times
+from .angles import angle_columns, check_output_path
+from .opensim import base_euler_xyz
 
 Array = npt.NDArray[np.float64]
 
@@ -247,7 +247,7 @@ def write_filled(path: str | os.PathLike, filled: FilledMarkers) -> None:
     Raises:
         ArticError: the path is refused (`check_filled_path`) or a file cannot be written.
     """
-    from .sources.files import write_markers
+    from ..sources.files import write_markers
 
     check_filled_path(path)
     data = filled.data

@@ -20,9 +20,9 @@ import pinocchio as pin
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.transform import Rotation
 
-from .ik import rigid_alignment, solve_ik
-from .kernels import FORBIDDEN, place_points
-from .model import MarkerModel
+from ..body.ik import rigid_alignment, solve_ik
+from ..body.model import MarkerModel
+from ..kernels import FORBIDDEN, place_points
 
 Array = npt.NDArray[np.float64]
 RANDOM_STARTS = 16

@@ -21,10 +21,10 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from .config import ModelConfig, config_from_urdf, load_config
-from .errors import ConfigError
+from ..config import ModelConfig, config_from_urdf, load_config
+from ..errors import ConfigError
+from ..kernels import marker_kinematics, placement_view
 from .joints import JointTable
-from .kernels import marker_kinematics, placement_view
 from .parameters import build_parameters, parameter_covariance
 from .plugins import plugin_config_path
 
@@ -266,7 +266,8 @@ class MarkerModel:
         if not self.floating:
             out[..., 0:3] = np.eye(3)
             root = (positions - self._trans_base) @ rot_base  # root-frame positions (N, M, 3)
-            out[..., 3:6] = -(rot_base @ _skew(root) @ pin.Jexp3(self._base_r))
+            turned = np.cross(root[..., None, :], pin.Jexp3(self._base_r).T)  # (N, M, 3 columns, 3): root x Jexp3's columns
+            out[..., 3:6] = -(turned @ rot_base.T).swapaxes(-1, -2)
         for k, j in enumerate(self._segment_joint):
             axis = self._segment_parent_rot[k] @ self._segment_axis[k]
             direction = rot_base @ joint_rot[:, self.pin_model.parents[j]] @ axis  # (N, 3)
@@ -395,11 +396,3 @@ class MarkerModel:
         positions = self.positions(self.neutral())
         return float(np.max(np.linalg.norm(positions[:, None] - positions[None], axis=-1))) or 0.1
 
-
-def _skew(x: Array) -> Array:
-    """Skew matrices [x]x of shape (..., 3, 3) from vectors (..., 3)."""
-    out = np.zeros(x.shape[:-1] + (3, 3))
-    out[..., 0, 1], out[..., 0, 2] = -x[..., 2], x[..., 1]
-    out[..., 1, 0], out[..., 1, 2] = x[..., 2], -x[..., 0]
-    out[..., 2, 0], out[..., 2, 1] = -x[..., 1], x[..., 0]
-    return out

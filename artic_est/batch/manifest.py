@@ -41,7 +41,7 @@ from typing import Any
 
 import yaml
 
-from .errors import ArticError, ConfigError
+from ..errors import ArticError, ConfigError
 
 FIELDS = ("trial", "markers", "config", "calibrate_on")
 
@@ -65,7 +65,7 @@ class Trial:
 
 def load_model(path: str):
     """The MarkerModel of a config YAML (a calibrated one too) or, for a .urdf, of its marker_<name> links."""
-    from .model import MarkerModel
+    from ..body.model import MarkerModel
 
     try:
         return MarkerModel.from_urdf(path) if path.lower().endswith(".urdf") else MarkerModel.from_yaml(path)

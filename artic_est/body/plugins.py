@@ -5,12 +5,12 @@ from __future__ import annotations
 import importlib.resources
 from pathlib import Path
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 
 def _plugin_dir() -> Path:
     """Folder holding the reference plugins: the checkout's `plugins/` or the wheel's copy."""
-    checkout = Path(__file__).resolve().parent.parent / "plugins"
+    checkout = Path(__file__).resolve().parents[2] / "plugins"
     if checkout.is_dir():
         return checkout
     return Path(str(importlib.resources.files("artic_est") / "_data" / "plugins"))

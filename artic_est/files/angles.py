@@ -20,14 +20,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import yaml
 
-from .config import ModelConfig, parse_config
-from .errors import ArticError, TrackingError
-from .model import MarkerModel
-from .sources.base import MarkerData, atomic_output
-from .tracking import Track
+from ..body.model import MarkerModel
+from ..config import ModelConfig, parse_config
+from ..errors import ArticError, TrackingError
+from ..sources.base import MarkerData, atomic_output
+from ..tracking.recording import Track
 
 if TYPE_CHECKING:  # the core never imports this module; only its type is named here
-    from .calibration import CalibrationResult
+    from ..calibration import CalibrationResult
 
 # angles CSV / NPZ ---------------------------------------------------------------------------------
 
@@ -125,7 +125,7 @@ def write_angles(
 
         write_results_c3d(path, model, track, data)
     else:  # .mot or .sto
-        from .opensim_files import write_mot, write_sto  # imports this module: loaded when asked for
+        from .opensim import write_mot, write_sto  # imports this module: loaded when asked for
 
         (write_mot if ext == ".mot" else write_sto)(path, model, track)
 

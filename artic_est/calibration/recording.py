@@ -39,12 +39,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
-from .ekf import LOG_2PI, JerkEKF
+from ..body.model import MarkerModel
+from ..tracking.ekf import LOG_2PI, JerkEKF
 from .identifiability import frame_information, identified_directions, prior_root
-from .model import MarkerModel
 
 if TYPE_CHECKING:
-    from .calibration import CalibrationResult
+    from . import CalibrationResult
 
 Array = npt.NDArray[np.float64]
 
@@ -333,11 +333,11 @@ def calibrate_recording(
     import time as wallclock
     from dataclasses import replace
 
-    from .calibration import DEFAULT_MIN_RANGE_RAD, _base_prior_from_data, _check_markers, calibrate, calibrated_model
-    from .errors import CalibrationError
+    from ..errors import CalibrationError
+    from ..sources.base import MarkerData
+    from ..tracking.recording import tune_jerk_psd
+    from . import DEFAULT_MIN_RANGE_RAD, _base_prior_from_data, _check_markers, calibrate, calibrated_model
     from .identifiability import identifiable_covariance, told_part
-    from .sources.base import MarkerData
-    from .tracking import tune_jerk_psd
 
     start = wallclock.perf_counter()
     markers = _check_markers(model, markers)

@@ -22,7 +22,7 @@ import threading
 from collections.abc import Callable, Generator, Iterator, Sequence
 from typing import Any
 
-from .errors import ArticError
+from ..errors import ArticError
 
 BACKENDS = ("loky", "dask")
 

@@ -59,12 +59,12 @@ from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
-from .batch_report import OK, UP_TO_DATE, TrialResult, read_log, write_log, write_summary
-from .batch_trial import Solve, calibrate_one, track_one
-from .errors import ArticError
+from ..errors import ArticError
+from ..sources.base import atomic_output
 from .manifest import Trial, check_names, load_model
 from .parallel import BACKENDS, Workers
-from .sources.base import atomic_output
+from .report import OK, UP_TO_DATE, TrialResult, read_log, write_log, write_summary
+from .trial import Solve, calibrate_one, track_one
 
 FORMATS = (".csv", ".npz", ".mot", ".sto", ".c3d")  # .c3d: markers, model markers and angles per frame (marker_results)
 
@@ -143,7 +143,7 @@ def _check(trials: Sequence[Trial], options: Options, jobs: int, backend: str, s
         raise ArticError(f"format: '{options.ext}' is not an angles format; give one of {', '.join(FORMATS)}")
     if options.ext == ".c3d" and options.output_hz is not None:
         raise ArticError("--output-hz: a .c3d of results has one row per marker frame; leave --output-hz out or give another format")
-    from .plots import FORMATS as FIGURES
+    from ..plots import FORMATS as FIGURES
 
     if options.plots is not None and options.plots not in FIGURES:
         raise ArticError(f"plots: '{options.plots}' is not a figure format; give one of {', '.join(FIGURES)}")
@@ -212,10 +212,10 @@ def run_batch(
     if None in batch.results:  # something to do
         with Workers(jobs, backend, scheduler) as workers:  # a scheduler out of reach is refused before the folder is made
             os.makedirs(out, exist_ok=True)
-            from .kernels import compiled
+            from ..kernels import compiled
 
             if (jobs > 1 or backend == "dask") and not compiled():  # compiled once here, not raced by every worker (once
-                from .ekf import JerkEKF  # cached, each worker loads its own copy: loading one here would only delay them)
+                from ..tracking.ekf import JerkEKF  # cached, each worker loads its own copy: loading one here would only delay them)
 
                 JerkEKF(next(iter(models.values()))).warm_up()
             try:

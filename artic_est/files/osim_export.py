@@ -43,11 +43,11 @@ import numpy.typing as npt
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
-from .errors import ArticError, ConfigError
-from .io import check_output_path
-from .model import MarkerModel
-from .opensim_files import BASE_ROTATION, BASE_TRANSLATION, base_euler_xyz
-from .sources.base import atomic_output
+from ..body.model import MarkerModel
+from ..errors import ArticError, ConfigError
+from ..sources.base import atomic_output
+from .angles import check_output_path
+from .opensim import BASE_ROTATION, BASE_TRANSLATION, base_euler_xyz
 
 BODY_MASS_KG = 0.01
 BODY_INERTIA_KG_M2 = 4e-7  # a 10 g solid sphere of radius 1 cm: 2/5 m r^2, about each axis
