@@ -1,7 +1,8 @@
 """The model's markers from a track: predicted positions and their std, the gap-filled recording, the C3D of results.
 
 A Track's row k holds the configuration q[k] and its covariance q_cov[k] (nv, nv, tangent space);
-the model's marker i is at h_i(q[k]) [m] and, to first order, has the covariance J_i P J_iᵀ with
+the model's marker i is at h_i(q[k]) [m] (h of the model the track was made with, `Track.model`:
+the refined one after `track --refine`) and, to first order, has the covariance J_i P J_iᵀ with
 J_i = d h_i / d v (3, nv, LOCAL_WORLD_ALIGNED) and P = q_cov[k]: `predict_markers` gives the
 positions and sqrt(diag(J P Jᵀ)) per coordinate. That std is the estimate's uncertainty only: the
 marker noise (where a new measurement would fall) and the parameters' own uncertainty (a calibrated
@@ -84,11 +85,26 @@ def _row_index(track: Track, rows: npt.ArrayLike | None) -> npt.NDArray[np.int64
     return np.arange(len(track)) if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
 
 
+def tracked_model(model: MarkerModel, track: Track) -> MarkerModel:
+    """The model that places the track's markers: the one it was tracked with (`Track.model`, e.g. refined), else `model`.
+
+    Raises:
+        TrackingError: the track's model has other markers than `model`.
+    """
+    if track.model is None:
+        return model
+    if track.model.marker_names != model.marker_names:
+        raise TrackingError(f"model: markers {list(model.marker_names)}, the track's model {list(track.model.marker_names)}; "
+                            "give the model the track was made with")
+    return track.model
+
+
 def model_markers(model: MarkerModel, track: Track, rows: npt.ArrayLike | None = None) -> Array:
     """The model's markers (R, M, 3) [m] at the track's rows `rows` (R,) (default all K); NaN at a row that is no estimate.
 
-    `model` is the tracked model, at the parameters the track used.
+    `model` is the tracked model; the track's own `model` (its parameters, refined or not) places them when it has one.
     """
+    model = tracked_model(model, track)
     index = _row_index(track, rows)
     valid = estimated_rows(track)
     positions = np.full((len(index), model.n_markers, 3), np.nan)
@@ -102,13 +118,14 @@ def predict_markers(model: MarkerModel, track: Track, rows: npt.ArrayLike | None
     """The model's markers and their std at the track's rows.
 
     Args:
-        model: The tracked model, at the parameters the track used.
+        model: The tracked model; the track's own `model` (`tracked_model`) is used when it has one.
         track: The estimates; q (K, nq) and q_cov (K, nv, nv) are read.
         rows: Row indices (R,) to predict at (default all K).
 
     Returns:
         positions (R, M, 3) [m] and std (R, M, 3) [m] (see `MarkerPrediction`).
     """
+    model = tracked_model(model, track)
     index = _row_index(track, rows)
     valid = estimated_rows(track)
     positions = np.full((len(index), model.n_markers, 3), np.nan)

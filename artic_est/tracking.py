@@ -37,6 +37,9 @@ class Track:
         us_per_frame: Mean filter time per marker frame [µs] (predictions and update).
         log_likelihood: The filter's log-likelihood of the run (`JerkEKF.log_likelihood`: the used
             markers' innovations, summed over its updates) [-]; NaN for a smoothed track.
+        model: The model the estimates were made with (`track_recording(refine=True)`: the refined
+            one), whose parameters place the model's markers (`marker_results`); None when not known
+            (a Track built from arrays, or from a live source, whose refined parameters move).
     """
 
     time: Array
@@ -51,15 +54,17 @@ class Track:
     q_cov: Array
     us_per_frame: float = float("nan")
     log_likelihood: float = float("nan")
+    model: MarkerModel | None = None
 
     def __len__(self) -> int:
         return len(self.time)
 
     @classmethod
     def from_estimates(
-        cls, estimates: Sequence[Estimate], us_per_frame: float = float("nan"), log_likelihood: float = float("nan")
+        cls, estimates: Sequence[Estimate], us_per_frame: float = float("nan"), log_likelihood: float = float("nan"),
+        model: MarkerModel | None = None,
     ) -> Track:
-        """Stack filter Estimates (their q covariance included)."""
+        """Stack filter Estimates (their q covariance included), made with `model` (None: not known)."""
         if not estimates:
             raise TrackingError("no estimates: the recording has no frame")
         return cls(
@@ -75,6 +80,7 @@ class Track:
             q_cov=np.array([e.q_cov for e in estimates]),
             us_per_frame=us_per_frame,
             log_likelihood=log_likelihood,
+            model=model,
         )
 
 
@@ -177,7 +183,7 @@ def filter_recording(
     elapsed = wallclock.perf_counter() - start
     if progress is not None:
         progress(len(data), len(data))
-    return Track.from_estimates(rows, 1e6 * elapsed / len(data), ekf.log_likelihood), ekf
+    return Track.from_estimates(rows, 1e6 * elapsed / len(data), ekf.log_likelihood, model), ekf
 
 
 def filter_source(
@@ -232,7 +238,7 @@ def smoothed_track(model: MarkerModel, smoothed: Smoothed, filtered: Track, outp
         q_std, q_cov = smoothed.q_std, cov[:, :nv, :nv]
         rows = np.searchsorted(filtered.time, time)
         used, gated, nis, dof = filtered.used[rows], filtered.gated[rows], filtered.nis[rows], filtered.dof[rows]
-    return Track(time, q, va[:, :nv], va[:, nv:], q_std, nis, dof, used, gated, q_cov, filtered.us_per_frame)
+    return Track(time, q, va[:, :nv], va[:, nv:], q_std, nis, dof, used, gated, q_cov, filtered.us_per_frame, model=model)
 
 
 def track_recording(
@@ -246,7 +252,7 @@ def track_recording(
     consider: bool | None = None,
     **ekf_options,
 ) -> tuple[Track, Track | None]:
-    """Filter a recording (and smooth it): returns (filtered, smoothed or None).
+    """Filter a recording (and smooth it): returns (filtered, smoothed or None), each carrying the model it was tracked with.
 
     With smoothing the filtered track has one row per frame and output_hz applies to the smoothed
     one. `on_estimate(estimate, frame)` is called after each frame's filter update.
@@ -254,7 +260,8 @@ def track_recording(
     Args:
         refine: First refine the model's parameters on the recording
             (`refine.refine_on_recording` over its first `REFINE_SECONDS`, the prior
-            the model's calibration posterior), then track with them, carrying their posterior.
+            the model's calibration posterior), then track with them, carrying their posterior:
+            the tracks' `model` is the refined model (its markers are where the results put them).
         consider: Carry the parameters' covariance (the model's `param_covariance`, e.g. from a
             calibrated YAML) into the filter (default: whenever the model has one, and with
             `refine`). The smoother runs on the plain filter (its σ then leaves the parameters'

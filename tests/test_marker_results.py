@@ -9,6 +9,7 @@ that covers the simulated truth at 2σ.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 
 import ezc3d
@@ -105,6 +106,21 @@ def test_c3d_holds_the_markers_the_model_markers_and_the_angles(tmp_path, finger
     for j, name in enumerate(model.joint_names):
         assert_close(points[:, 2 * m + j, 0], angles[name], atol=FLOAT32_DEG)
         assert np.all(points[:, 2 * m + j, 1:] == 0.0)
+
+
+def test_the_model_markers_are_the_tracks_own_models(finger):
+    """A track carries the model it was made with (track_recording sets it): its parameters place the markers, not the
+    argument's; a model with other markers is refused."""
+    model, data, _, track = finger
+    assert track.model is model
+    longer = model.with_params(model.p * 1.1)
+    moved = dataclasses.replace(track, model=longer)
+    expected = np.array([longer.positions(q) for q in track.q[:20]])
+    assert_close(model_markers(model, moved, np.arange(20)), expected, atol=0.0)
+    assert_close(predict_markers(model, moved, np.arange(20)).positions, expected, atol=0.0)
+    assert np.abs(expected - model_markers(model, track, np.arange(20))).max() > 1e-3
+    with pytest.raises(TrackingError, match="the track's model"):
+        model_markers(MarkerModel.from_yaml(CHAIN), track)
 
 
 def test_c3d_of_a_floating_base_has_its_orientation_and_origin(tmp_path, floating):
@@ -321,6 +337,32 @@ def test_cli_track_writes_the_c3d_and_the_filled_markers(tmp_path, capsys, recor
         assert np.array_equal(flags["filled"], expected.filled) and expected.filled.mean() > 0.2
         assert_close(flags["std"][expected.filled], expected.std[expected.filled], atol=0.0)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gapless.filled.npz", "gapless.trc", "result.c3d"]
+
+
+def test_cli_track_refine_puts_the_refined_models_markers_in_the_results(tmp_path):
+    """A subject 15 % longer than the config, offsets 3 mm off: with --refine the C3D's <name>_model markers and the
+    gap-filled samples come from the refined model, so they sit nearer the measured and the true markers than without."""
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    p, prm = model.p.copy(), model.params
+    p[prm.segments] *= 1.15
+    p[prm.offsets] += np.random.default_rng(0).normal(0.0, 0.003, prm.offsets.stop - prm.offsets.start)
+    data, truth = simulate(model, seconds=2.0, rate=240.0, noise=0.002, occlusion=0.2, seed=5, params=p)
+    markers = tmp_path / "trial.npz"
+    write_markers(markers, data)
+    m = model.n_markers
+    fit, gap = {}, {}
+    for refine in (False, True):
+        out, filled = tmp_path / f"result_{refine}.c3d", tmp_path / f"filled_{refine}.npz"
+        assert main(["track", "--plugin", "index_finger", "--markers", str(markers), "--out", str(out), "--filled", str(filled),
+                     "--no-tune"] + (["--refine"] if refine else [])) == 0
+        points = read_c3d_back(out)[2] * 1e-3  # [m]
+        fit[refine] = np.sqrt(np.nanmean(np.sum((points[:, :m] - points[:, m : 2 * m]) ** 2, axis=2)))  # measured vs model [m]
+        with np.load(filled_flags_path(filled)) as flags:
+            holes = flags["filled"]
+        filled_markers = read_markers(filled, names=model.marker_names).markers
+        gap[refine] = np.sqrt(np.mean(np.sum((filled_markers[holes] - truth.markers_clean[holes]) ** 2, axis=1)))
+    assert fit[True] < 0.75 * fit[False], fit  # measured 3.4 mm against 5.7 mm (2 mm noise: sqrt(3) x 2 = 3.5 mm)
+    assert gap[True] < 0.5 * gap[False], gap  # measured 1.0 mm against 4.9 mm from the true clean markers
 
 
 def test_cli_c3d_with_output_hz_at_the_frame_rate_is_accepted(tmp_path, recording):

@@ -126,6 +126,7 @@ def run_track(args: argparse.Namespace) -> int:
         filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate,
                                              refine=args.refine, consider=args.consider)
     result = smoothed if smoothed is not None else filtered
+    model = result.model or model  # what it was tracked with (--refine: the refined model): its markers are the results'
     errors = None if truth is None else tracking_errors(model, result, truth.time, truth.q)
     print_track_summary(model, result, errors)
     write_angles(args.out, model, result, args.degrees, data=data)
