@@ -103,11 +103,11 @@ class Options:
 
 
 def parse_jobs(text: str) -> int:
-    """--jobs: a process count >= 1, or 'auto' (one per core)."""
+    """`jobs` as text: a process count >= 1, or 'auto' (one per core)."""
     if text == "auto":
         return os.cpu_count() or 1
     if not re.fullmatch(r"\d+", text) or int(text) < 1:
-        raise ArticError(f"--jobs: '{text}' is not a process count; give 1 or more, or auto (one per core)")
+        raise ArticError(f"jobs: '{text}' is not a process count; give 1 or more, or auto (one per core)")
     return int(text)
 
 
@@ -132,43 +132,43 @@ def check_out_dir(out_dir: str | os.PathLike) -> None:
     while not os.path.exists(existing):
         existing = os.path.dirname(existing)
     if not os.path.isdir(existing):
-        raise ArticError(f"--out-dir {out_dir}: {existing} is a file, not a folder")
+        raise ArticError(f"out_dir {out_dir}: {existing} is a file, not a folder; give a folder")
     if not os.access(existing, os.W_OK | os.X_OK):
-        raise ArticError(f"--out-dir {out_dir}: {existing} is not writable")
+        raise ArticError(f"out_dir {out_dir}: {existing} is not writable; give a folder you may write in")
 
 
 def _check(trials: Sequence[Trial], options: Options, jobs: int, backend: str, scheduler: str | None) -> None:
     """Every argument checked before any work: one line each."""
     if options.ext not in FORMATS:
-        raise ArticError(f"format: '{options.ext}' is not an angles format; give one of {', '.join(FORMATS)}")
+        raise ArticError(f"ext: '{options.ext}' is not an angles format; give one of {', '.join(FORMATS)}")
     if options.ext == ".c3d" and options.output_hz is not None:
-        raise ArticError("--output-hz: a .c3d of results has one row per marker frame; leave --output-hz out or give another format")
+        raise ArticError("output_hz: a .c3d of results has one row per marker frame; leave `output_hz` out or give another `ext`")
     from .plots import FORMATS as FIGURES
 
     if options.plots is not None and options.plots not in FIGURES:
         raise ArticError(f"plots: '{options.plots}' is not a figure format; give one of {', '.join(FIGURES)}")
     if backend not in BACKENDS:
-        raise ArticError(f"--backend: '{backend}' is not a backend; give loky or dask")
+        raise ArticError(f"backend: '{backend}' is not a backend; give loky or dask")
     if scheduler and backend != "dask":
-        raise ArticError("--scheduler needs --backend dask")
+        raise ArticError("scheduler needs `backend` dask")
     if not isinstance(jobs, int) or jobs < 1:
-        raise ArticError(f"--jobs: {jobs!r} is not a process count; give 1 or more")
+        raise ArticError(f"jobs: {jobs!r} is not a process count; give 1 or more")
     if scheduler and jobs != 1:
-        raise ArticError("--jobs: with --scheduler the cluster's workers run the trials; leave --jobs out")
+        raise ArticError("jobs: with a `scheduler` the cluster's workers run the trials; leave `jobs` at 1")
     if backend == "dask":
         try:
             import distributed  # noqa: F401
         except ImportError:
-            raise ArticError("--backend dask needs dask.distributed: pip install 'artic-est[cluster]'") from None
+            raise ArticError("backend dask needs dask.distributed: pip install 'artic-est[cluster]'") from None
     check_names(trials, ("summary",) if options.ext == ".csv" else ())
     if options.calibrate_on is not None and not os.path.isfile(options.calibrate_on):
-        raise ArticError(f"--calibrate-on: no such file {options.calibrate_on}")
+        raise ArticError(f"calibrate_on: no such file {options.calibrate_on}")
     calibrates = options.calibrate or options.calibrate_on or any(t.calibrate_on for t in trials)
     if (options.frames is not None or options.robust) and not calibrates:
-        raise ArticError("--frames and --robust tune the calibration: give --calibrate too")
+        raise ArticError("frames and `robust` tune the calibration: give `calibrate` too")
     shared = sorted({t.model for t in trials if t.calibrate_on is None}) if options.calibrate_on else []
     if len(shared) > 1:
-        raise ArticError(f"--calibrate-on: one calibration for trials of {len(shared)} models ({', '.join(shared)}); "
+        raise ArticError(f"calibrate_on: one calibration for trials of {len(shared)} models ({', '.join(shared)}); "
                          "give the rows of the other models a calibrate_on of their own")
 
 
@@ -182,11 +182,12 @@ def run_batch(
     progress: Callable[[str], None] | None = None,
     on_trial: Callable[[TrialResult], None] | None = None,
     force: bool = False,
+    inputs: Sequence[str | os.PathLike] = (),
 ) -> list[TrialResult]:
     """Calibrate (as asked) and track every trial; write their files and `out_dir/summary.csv`. Returns the rows in trial order.
 
     Everything is checked first (ArticError, nothing written): names, models, folder, jobs,
-    backend, the scheduler reached. Then the trials up to date are skipped (module docstring,
+    backend, the scheduler reached, no output that would overwrite an input. Then the trials up to date are skipped (module docstring,
     "Re-runs"), the calibrations run, then the other trials; a trial that fails is a row saying why.
 
     Args:
@@ -199,6 +200,8 @@ def run_batch(
         progress: Called with one line per finished calibration and trial.
         on_trial: Called with each trial's row as it ends (skipped ones first), before its progress line.
         force: Redo every trial and calibration, up to date or not.
+        inputs: Other files the batch reads (its manifest), which no output may overwrite, as none may
+            overwrite a trial's markers, model (config, URDF) or the recording it is calibrated on.
     """
     trials = [Trial(t.name, os.path.abspath(t.markers), os.path.abspath(t.model), t.calibrate_on and os.path.abspath(t.calibrate_on))
               for t in trials]
@@ -208,6 +211,7 @@ def run_batch(
     check_out_dir(out_dir)
     out = os.path.abspath(out_dir)
     batch = _Batch(trials, options, out, models, progress, on_trial)
+    batch.check_inputs_kept([os.fspath(p) for p in inputs])
     batch.skip(force)
     if None in batch.results:  # something to do
         with Workers(jobs, backend, scheduler) as workers:  # a scheduler out of reach is refused before the folder is made
@@ -280,6 +284,32 @@ class _Batch:
         shaping = {k: v for k, v in asdict(self.options).items() if k not in ("ext", "plots")}
         return {"markers": t.markers, "model": t.model, "calibrated_on": solve and solve.markers, **shaping}
 
+    def outputs(self, t: Trial) -> list[str]:
+        """The files trial t writes: its calibration (the solve's, then its copy), angles, figure, and its log last."""
+        solve = self.needs.get(t.name)
+        made = [*([solve.out, self._calibration(t, solve)] if solve else []), self._file(t, self.options.ext),
+                *([self._file(t, self.options.plots)] if self.options.plots else []), self._file(t, ".log")]
+        return list(dict.fromkeys(made))
+
+    def check_inputs_kept(self, inputs: Sequence[str]) -> None:
+        """ArticError, before anything is written, if an output would overwrite an input (run_batch's `inputs`)."""
+
+        def key(path: str) -> str:  # one file however it is named (a symbolic link, a case-blind file system)
+            return os.path.normcase(os.path.realpath(path))
+
+        read: dict[str, str] = {key(p): f"an input, {p}" for p in inputs}
+        for t in self.trials:
+            solve = self.needs.get(t.name)
+            read.setdefault(key(t.markers), f"the markers of trial '{t.name}', {t.markers}")
+            for path in self.model_files[t.model]:
+                read.setdefault(key(path), f"the model of trial '{t.name}', {path}")
+            if solve is not None:
+                read.setdefault(key(solve.markers), f"the recording trial '{t.name}' is calibrated on, {solve.markers}")
+        written = [(f"trial '{t.name}'", path) for t in self.trials for path in self.outputs(t)]
+        for who, path in [*written, ("the batch", os.path.join(self.out, "summary.csv"))]:
+            if key(path) in read:
+                raise ArticError(f"{who}: would write {path} over {read[key(path)]}; give another `out_dir`, apart from the inputs")
+
     def skip(self, force: bool) -> None:
         """Finish the trials up to date with their logs' rows; keep the calibrations a log vouches for (module docstring)."""
         if force:
@@ -292,10 +322,8 @@ class _Batch:
         current = set()
         for t in self.trials:
             solve = self.needs.get(t.name)
-            made = [*([solve.out, self._calibration(t, solve)] if solve else []), self._file(t, self.options.ext),
-                    *([self._file(t, self.options.plots)] if self.options.plots else []), self._file(t, ".log")]
             used = [t.markers, *self.model_files[t.model], *([solve.markers] if solve else [])]
-            if t.name in good and _up_to_date(list(dict.fromkeys(made)), used):
+            if t.name in good and _up_to_date(self.outputs(t), used):
                 current.add(t.name)
         for solve in self.solves.values():
             users = [t for t in self.trials if self.needs.get(t.name) is solve]

@@ -150,7 +150,7 @@ def track_one(job: tuple[Trial, str, str, str | None], options: Options) -> Tria
             model = load_model(model_path)
             data = _read(trial.markers, model, options)
             if options.output_hz is not None:
-                check_output_rate(model, float(data.times[-1] - data.times[0]), options.output_hz, "--output-hz")
+                check_output_rate(model, float(data.times[-1] - data.times[0]), options.output_hz)
             if options.tune:
                 model, scale = tune_jerk_psd(model, data.head(options.tune_seconds))
                 lines.append(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood "

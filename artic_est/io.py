@@ -119,7 +119,7 @@ def write_angles(
         write_angles_csv(path, model, track, degrees)
     elif ext == ".c3d":
         if data is None:
-            raise TrackingError(f"{path}: a .c3d of results holds the recording's markers: track a recording (--markers), "
+            raise TrackingError(f"{path}: a .c3d of results holds the recording's markers: give the recording tracked as `data`, "
                                 "or write .csv, .npz, .mot or .sto")
         from .marker_results import write_results_c3d  # imports this module: loaded when asked for
 

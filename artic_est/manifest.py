@@ -81,7 +81,7 @@ def glob_trials(patterns: Sequence[str], model: str) -> list[Trial]:
     """
     files = sorted({os.path.abspath(f) for p in patterns for f in glob.glob(os.path.expanduser(p), recursive=True) if os.path.isfile(f)})
     if not files:
-        raise ArticError(f"--markers: no file matches {' '.join(patterns)}")
+        raise ArticError(f"patterns: no file matches {' '.join(patterns)}; give globs of marker files")
     return [Trial(_stem(f), f, os.path.abspath(model)) for f in files]
 
 
@@ -143,7 +143,7 @@ def read_manifest(path: str | os.PathLike, model: str | None = None) -> list[Tri
         if markers is None:
             raise ArticError(f"{where}, markers: blank; give the trial's marker file")
         if body is None:
-            raise ArticError(f"{where}, config: blank and no --config given; give the row a config or the batch a --config")
+            raise ArticError(f"{where}, config: blank and no `model` given; give the row a config or the batch a `model`")
         if body not in loaded:
             try:
                 load_model(body)
@@ -165,7 +165,7 @@ def read_manifest(path: str | os.PathLike, model: str | None = None) -> list[Tri
 def _entries(path: str) -> list[tuple[int, dict[Any, Any]]]:
     """(row, mapping) per trial of a CSV or YAML manifest."""
     if not os.path.isfile(path):
-        raise ArticError(f"--manifest: no such file {path}")
+        raise ArticError(f"{path}: no such manifest file; give the path of a .csv or .yaml manifest")
     ext = os.path.splitext(path)[1].lower()
     if ext not in (".csv", ".yaml", ".yml"):
         raise ArticError(f"{path}: unknown manifest type '{ext}'; give a .csv or a .yaml")

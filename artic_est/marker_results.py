@@ -59,7 +59,7 @@ from .tracking import Track, output_times
 Array = npt.NDArray[np.float64]
 
 FILLED_FORMATS = (".trc", ".c3d", ".csv", ".npz")
-"""Marker files `--filled` writes (`sources.files.write_markers`)."""
+"""Marker files `write_filled` writes (`sources.files.write_markers`)."""
 
 M_PER_MM = 1e-3  # the file's markers are in mm: divided by this, as `sources.c3d.write_c3d` does
 
@@ -142,7 +142,7 @@ def frame_rows(track: Track, times: npt.ArrayLike) -> npt.NDArray[np.int64]:
     """The track row at each marker frame: (T,) indices, -1 where a frame has no row.
 
     Raises:
-        TrackingError: a track row is not at a frame's time (an output grid: --output-hz).
+        TrackingError: a track row is not at a frame's time (an output grid: `output_hz`).
     """
     times = np.asarray(times, dtype=float)
     if len(track) == len(times) and np.array_equal(track.time, times):
@@ -153,7 +153,7 @@ def frame_rows(track: Track, times: npt.ArrayLike) -> npt.NDArray[np.int64]:
         k = int(np.argmax(off))
         raise TrackingError(
             f"track row {k} at {track.time[k]:.6g} s is not a marker frame: these results are per frame of the recording; "
-            "track without --output-hz"
+            "track without `output_hz`"
         )
     rows = np.full(len(times), -1, dtype=np.int64)
     rows[at] = np.arange(len(track))
@@ -161,10 +161,10 @@ def frame_rows(track: Track, times: npt.ArrayLike) -> npt.NDArray[np.int64]:
 
 
 def check_frame_grid(model: MarkerModel, times: npt.ArrayLike, output_hz: float | None, what: str) -> None:
-    """Refuse an output grid (--output-hz) for results that are per marker frame, unless the grid is the frames.
+    """Refuse an output grid (`output_hz` [Hz]) for results that are per marker frame, unless the grid is the frames.
 
     Args:
-        what: The output, for the message (e.g. "--out result.c3d").
+        what: The output, for the message (e.g. "the C3D of results").
 
     Raises:
         TrackingError: one line naming the rates and the fix.
@@ -176,8 +176,8 @@ def check_frame_grid(model: MarkerModel, times: npt.ArrayLike, output_hz: float 
     if len(grid) != len(times) or not np.array_equal(grid, times):
         rate = (len(times) - 1) / max(float(times[-1] - times[0]), 1e-12)
         raise TrackingError(
-            f"--output-hz {output_hz:g}: {what} has one row per marker frame (about {rate:.6g} Hz), not a {output_hz:g} Hz grid; "
-            "leave --output-hz out (it sets the rows of .csv, .npz, .mot and .sto)"
+            f"output_hz {output_hz:g}: {what} has one row per marker frame (about {rate:.6g} Hz), not a {output_hz:g} Hz grid; "
+            "leave `output_hz` out (it sets the rows of .csv, .npz, .mot and .sto)"
         )
 
 
@@ -241,16 +241,16 @@ def check_filled_path(path: str | os.PathLike, keep: Sequence[str | os.PathLike 
 
     Args:
         path: The gap-filled marker file (`FILLED_FORMATS`).
-        keep: Files neither may be (the recording read, the --out file); None entries are skipped.
+        keep: Files neither may be (the recording read, the angles file); None entries are skipped.
     """
     ext = os.path.splitext(os.fspath(path))[1].lower()
     if ext not in FILLED_FORMATS:
-        raise ArticError(f"--filled {path}: unknown marker file type '{ext}'; write one of {', '.join(FILLED_FORMATS)}")
+        raise ArticError(f"path {path}: unknown marker file type '{ext}'; write one of {', '.join(FILLED_FORMATS)}")
     flags = filled_flags_path(path)
     for other in (k for k in keep if k is not None):
         for target in (path, flags):
             if os.path.abspath(target) == os.path.abspath(other):
-                raise ArticError(f"--filled {path}: would write {target}, which is {other} too; give another name")
+                raise ArticError(f"path {path}: would write {target}, which is {other} too; give another name")
     for target in (path, filled_flags_path(path)):
         check_output_path(target)  # a file name, in a folder that exists and is writable
 

@@ -75,7 +75,8 @@ def import_opensim() -> ModuleType:
         import opensim
     except ImportError as error:
         raise ArticError(
-            f"--osim needs OpenSim's Python package ({error}); pip install opensim (wheels for Linux and Windows, Python 3.11-3.13)"
+            f"writing an OpenSim model needs OpenSim's Python package ({error}); "
+            "pip install opensim (wheels for Linux and Windows, Python 3.11-3.13)"
         ) from None
     return opensim
 

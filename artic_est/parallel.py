@@ -54,7 +54,7 @@ class Workers:
                     self.client = Client(self.cluster)
             except (OSError, TimeoutError) as error:
                 self.__exit__()
-                raise ArticError(f"--scheduler {self.scheduler}: cannot connect ({_reason(error)}); give its tcp://HOST:PORT") from None
+                raise ArticError(f"scheduler {self.scheduler}: cannot connect ({_reason(error)}); give its tcp://HOST:PORT") from None
         return self
 
     def __exit__(self, *exc) -> None:

@@ -194,14 +194,14 @@ def plot_angles(
         (width, height) of the figure in pixels.
     """
     if truth is not None and model is None:
-        raise ArticError("--truth: give the model too (--config, --urdf or --plugin) to map the truth's configurations to joints")
+        raise ArticError("truth: give `model` too, to map the truth's configurations to joints")
     factor, units = plot_units(table, model)
     values, std = table.values * factor, table.std * factor
     reference = None
     if truth is not None and model is not None:  # a truth without a model is refused above
         if tuple(truth.joints) != tuple(model.joint_names) or tuple(model.joint_names) != table.joints:
             raise ArticError(
-                f"--truth: its joints {list(truth.joints)} are not the model's {list(model.joint_names)} "
+                f"truth: its joints {list(truth.joints)} are not the model's {list(model.joint_names)} "
                 f"and the file's {list(table.joints)}; give the truth of this recording"
             )
         raw = truth_joint_values(model, truth, table.time)

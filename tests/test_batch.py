@@ -15,7 +15,8 @@ import pytest
 
 from artic_est.batch import Options, run_batch
 from artic_est.cli import main
-from artic_est.manifest import Trial
+from artic_est.errors import ArticError
+from artic_est.manifest import Trial, glob_trials
 from artic_est.model import MarkerModel
 from artic_est.sources import simulate, write_markers
 from artic_est.sources.base import MarkerData
@@ -301,6 +302,45 @@ def test_an_out_dir_that_cannot_be_made_and_a_missing_dask_exit_2(tmp_path, tria
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: --backend dask needs dask.distributed: pip install 'artic-est[cluster]'"]
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--markers", "{data}/t*.csv", "--out-dir", "{data}"], "trial 't0': would write {data}/t0.csv over the markers of trial 't0'"),
+        (["--markers", "{data}/*.c3d", "--out-dir", "{link}", "--format", "c3d"], "trial 'm0': would write {link}/m0.c3d over the markers"),
+        (["--markers", "{data}/*.c3d", "--config", "{data}/calibration.yaml", "--calibrate-on", "{data}/t0.csv"],
+         "trial 'm0': would write {data}/calibration.yaml over the model of trial 'm0'"),
+        (["--markers", "{data}/*.c3d", "--calibrate-on", "{data}/m1.csv"],
+         "trial 'm1': would write {data}/m1.csv over the recording trial 'm0' is calibrated on"),
+        (["--manifest", "{data}/summary.csv"], "the batch: would write {data}/summary.csv over an input"),
+    ],
+    ids=["markers", "markers-through-a-link", "config", "calibrated-on", "manifest"],
+)
+def test_an_out_dir_that_would_overwrite_an_input_exits_2_before_any_work(tmp_path, capsys, flags, message):
+    data = tmp_path / "data"
+    for name in ("t0.csv", "t1.csv", "m0.c3d", "m1.c3d", "m1.csv"):
+        _record(data / name, seed=len(name))
+    (data / "calibration.yaml").write_text(INDEX_FINGER.read_text().replace("urdf: ../..", f"urdf: {INDEX_FINGER.parent}/../.."))
+    (data / "summary.csv").write_text("markers\nm0.c3d\n")  # a manifest
+    (tmp_path / "link").symlink_to(data)
+    before = {p.name: p.stat().st_mtime_ns for p in data.iterdir()}
+    fill = {"data": data, "link": tmp_path / "link"}
+    argv = ["batch", *([] if "--config" in flags else ["--config", FINGER]), *(f.format(**fill) for f in flags)]
+    assert main(argv + ([] if "--out-dir" in flags else ["--out-dir", str(data)])) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ") and message.format(**fill) in err[0], err
+    assert err[0].endswith("; give another --out-dir, apart from the inputs"), err
+    assert {p.name: p.stat().st_mtime_ns for p in data.iterdir()} == before  # nothing written, nothing touched
+
+
+def test_run_batch_names_its_argument_not_a_flag(tmp_path, trials):
+    """The library's wording (the CLI's is above): the argument, out_dir."""
+    with pytest.raises(ArticError, match=r"trial 't0': would write .*t0\.c3d over the markers of trial 't0'.*give another `out_dir`"):
+        run_batch(glob_trials([str(trials / "*.c3d")], FINGER), trials, Options(ext=".c3d"))
+    with pytest.raises(ArticError, match=r"the batch: would write .*summary\.csv over an input"):
+        run_batch(glob_trials([str(trials / "*.c3d")], FINGER), tmp_path, Options(), inputs=[tmp_path / "summary.csv"])
+    assert not (tmp_path / "summary.csv").exists() and sorted(p.name for p in trials.iterdir()) == ["t0.c3d", "t1.c3d", "t2.c3d"]
 
 
 def test_sigint_exits_130_and_leaves_no_partial_file(tmp_path):

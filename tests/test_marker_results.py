@@ -202,12 +202,12 @@ def test_write_angles_c3d_needs_the_recording(tmp_path, finger):
 def test_rows_off_the_frames_are_refused(finger):
     model, data, _, _ = finger
     grid = track_recording(model, data.head(0.5), output_hz=1000.0)[0]
-    with pytest.raises(TrackingError, match="is not a marker frame"):
+    with pytest.raises(TrackingError, match="is not a marker frame.*track without `output_hz`"):
         frame_rows(grid, data.head(0.5).times)
-    with pytest.raises(TrackingError, match="one row per marker frame"):
-        check_frame_grid(model, data.times, 1000.0, "--out r.c3d")
-    check_frame_grid(model, data.times, data.rate, "--out r.c3d")  # the grid is the frames: accepted
-    check_frame_grid(model, data.times, None, "--out r.c3d")
+    with pytest.raises(TrackingError, match="^output_hz 1000: r.c3d has one row per marker frame.*leave `output_hz` out"):
+        check_frame_grid(model, data.times, 1000.0, "r.c3d")
+    check_frame_grid(model, data.times, data.rate, "r.c3d")  # the grid is the frames: accepted
+    check_frame_grid(model, data.times, None, "r.c3d")
 
 
 # gap-filled markers --------------------------------------------------------------------------------
@@ -288,7 +288,7 @@ def test_an_interrupt_while_writing_leaves_no_file(tmp_path, finger, monkeypatch
 
 
 def test_filled_paths_are_checked(tmp_path):
-    with pytest.raises(ArticError, match=r"unknown marker file type '\.tsv'"):
+    with pytest.raises(ArticError, match=r"^path .*x\.tsv: unknown marker file type '\.tsv'"):  # the argument's name, not a flag
         check_filled_path(tmp_path / "x.tsv")
     with pytest.raises(ArticError, match="does not exist"):
         check_filled_path(tmp_path / "nowhere" / "x.trc")
@@ -376,12 +376,12 @@ def test_cli_c3d_with_output_hz_at_the_frame_rate_is_accepted(tmp_path, recordin
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--filled", "{tmp}/gapless.tsv"], "unknown marker file type '.tsv'"),
+        (["--filled", "{tmp}/gapless.tsv"], "--filled {tmp}/gapless.tsv: unknown marker file type '.tsv'"),
         (["--filled", "{tmp}/nowhere/gapless.trc"], "does not exist"),
         (["--filled", "{tmp}"], "unknown marker file type ''"),
         (["--filled", "{tmp}/angles.trc", "--out", "{tmp}/angles.filled.npz"], "which is"),
-        (["--filled", "{markers}"], "which is"),
-        (["--out", "{tmp}/result.c3d", "--output-hz", "1000"], "one row per marker frame"),
+        (["--filled", "{markers}"], "--filled {markers}: would write {markers}, which is"),
+        (["--out", "{tmp}/result.c3d", "--output-hz", "1000"], "--output-hz 1000: --out {tmp}/result.c3d has one row per marker frame"),
         (["--filled", "{tmp}/gapless.trc", "--output-hz", "50"], "--output-hz 50: --filled"),
         (["--out", "{tmp}/nowhere/result.c3d"], "does not exist"),
         (["--out", "{tmp}/result.c3d", "--source", "udp://127.0.0.1:9"], "not a live --source"),
@@ -397,7 +397,7 @@ def test_cli_refuses_bad_outputs_before_any_work(tmp_path, capsys, recording, ex
     assert main(argv) == 2
     captured = capsys.readouterr()
     err = captured.err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error:") and message in err[0], err
+    assert len(err) == 1 and err[0].startswith("error:") and message.format(tmp=tmp_path, markers=markers) in err[0], err
     assert "jerk_psd" not in captured.out and "rows," not in captured.out  # no tuning, no tracking
     assert not list(tmp_path.iterdir()) and os.path.isfile(markers)
 

@@ -8,7 +8,12 @@ import sys
 
 from ..errors import ArticError
 from .calibrate import DEFAULT_CALIBRATION_S, frame_count
-from .common import TUNE_SECONDS, add_model_arguments, command
+from .common import TUNE_SECONDS, add_model_arguments, command, flag_names
+
+FLAGS = {"out_dir": "--out-dir", "jobs": "--jobs", "backend": "--backend", "scheduler": "--scheduler", "calibrate": "--calibrate",
+         "calibrate_on": "--calibrate-on", "frames": "--frames", "robust": "--robust", "output_hz": "--output-hz", "ext": "--format",
+         "plots": "--plots", "patterns": "--markers", "model": "--config"}
+"""The library's names of batch's arguments (`batch.run_batch`, `batch.Options`, `manifest`) -> its flags, for its errors."""
 
 
 def _batch_arguments(parser: argparse.ArgumentParser) -> None:
@@ -47,6 +52,11 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
 @command("batch", "track many recordings (a glob or a manifest), calibrated if asked, in parallel; a summary.csv of them all",
          _batch_arguments)
 def run_batch_command(args: argparse.Namespace) -> int:
+    with flag_names(FLAGS):
+        return _run_batch(args)
+
+
+def _run_batch(args: argparse.Namespace) -> int:
     from ..batch import Options, parse_jobs, run_batch
     from ..batch_report import UP_TO_DATE, ProgressBar
     from ..kernels import compiled
@@ -70,7 +80,8 @@ def run_batch_command(args: argparse.Namespace) -> int:
     if not compiled():
         print("compiling the filter's kernels with numba (first run only, about 20 s)", file=sys.stderr, flush=True)
     with ProgressBar(len(trials)) as bar:  # on stderr when it is a terminal; the lines on stdout
-        results = run_batch(trials, args.out_dir, options, jobs, args.backend, args.scheduler, bar.line, bar.trial, force=args.force)
+        results = run_batch(trials, args.out_dir, options, jobs, args.backend, args.scheduler, bar.line, bar.trial, force=args.force,
+                            inputs=[args.manifest] if args.manifest else [])
     failed = sum(not r.ok for r in results)
     summary = os.path.join(args.out_dir, "summary.csv")
     if failed:

@@ -6,9 +6,11 @@ A command module registers itself with `@command(...)`: the package imports them
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
+import re
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING
 
 from ..errors import ArticError
@@ -48,6 +50,24 @@ def add_reading_arguments(parser: argparse.ArgumentParser) -> None:
                         "(label swaps and mislabels corrected)")
     parser.add_argument("--allow-truncated", action="store_true",
                         help="read a .trc / .tsv with fewer rows than its header announces (refused otherwise: a truncated export)")
+
+
+@contextlib.contextmanager
+def flag_names(flags: Mapping[str, str]) -> Iterator[None]:
+    """Inside, a library error that names an argument in `flags` is re-raised naming its flag instead (same type, one line).
+
+    The library names an argument at the start of its message (`out_dir /x: ...`, `jobs: ...`) or
+    in backquotes anywhere (`give `calibrate` too`): e.g. {"out_dir": "--out-dir"} makes them
+    `--out-dir /x: ...` and `give --calibrate too`.
+    """
+    try:
+        yield
+    except ArticError as error:
+        text = str(error)
+        worded = re.sub(r"`(\w+)`|^(\w+)(?=[: ])", lambda m: flags.get(m.group(1) or m.group(2), m.group(0)), text)
+        if worded == text:
+            raise
+        raise type(error)(worded) from None
 
 
 def load_model(args: argparse.Namespace) -> MarkerModel:

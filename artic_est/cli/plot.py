@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 
-from .common import add_model_arguments, command, load_model
+from .common import add_model_arguments, command, flag_names, load_model
 
 
 def _plot_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,6 +28,7 @@ def run_plot(args: argparse.Namespace) -> int:
     else:
         model = load_model(args) if (args.config or args.urdf or args.plugin) else None
         truth = read_truth(args.truth) if args.truth else None
-        size = plot_angles(args.out, read_angles(args.input), model, truth, args.title)
+        with flag_names({"truth": "--truth", "model": "the model (--config, --urdf or --plugin)"}):
+            size = plot_angles(args.out, read_angles(args.input), model, truth, args.title)
     print(f"wrote {args.out} ({size[0]} x {size[1]} px)")
     return 0

@@ -18,6 +18,7 @@ from .common import (
     add_model_arguments,
     add_reading_arguments,
     command,
+    flag_names,
     labelled,
     load_model,
     progress_bar,
@@ -88,7 +89,8 @@ def run_track(args: argparse.Namespace) -> int:
     if args.filled:
         from ..marker_results import check_filled_path
 
-        check_filled_path(args.filled, keep=(args.out, args.markers))
+        with flag_names({"path": "--filled"}):
+            check_filled_path(args.filled, keep=(args.out, args.markers))
     if args.source and per_frame:
         raise ArticError(f"{per_frame[0]}: holds the recording's markers; track a recording (--markers), not a live --source")
     if args.plot:
@@ -117,8 +119,9 @@ def run_track(args: argparse.Namespace) -> int:
     if per_frame:
         from ..marker_results import check_frame_grid
 
-        for what in per_frame:
-            check_frame_grid(model, data.times, args.output_hz, what)  # one row per marker frame: before any work
+        with flag_names({"output_hz": "--output-hz"}):
+            for what in per_frame:
+                check_frame_grid(model, data.times, args.output_hz, what)  # one row per marker frame: before any work
     if not args.no_tune:
         model, scale = tune_jerk_psd(model, data.head(TUNE_SECONDS))
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
