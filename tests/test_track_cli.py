@@ -131,6 +131,17 @@ def test_an_output_rate_whose_track_would_not_fit_in_memory_is_refused_before_an
     assert "--output-hz: 1e+12 Hz over 0.49 s" in line and "GiB; give a rate of at most" in line
 
 
+def test_library_errors_name_the_flag_on_the_command_line(tmp_path, capsys):
+    """The library names its argument (zmq_url); track's error names the flag instead."""
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    data, _ = simulate(model, seconds=0.5, rate=100.0, seed=2)
+    markers = tmp_path / "trial.npz"
+    write_markers(markers, data)
+    argv = ["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--no-tune", "--replay", "--zmq-url", "nowhere"]
+    line = _refused_before_any_work(capsys, argv, tmp_path / "angles.csv")
+    assert line.startswith("error: --zmq-url: 'nowhere' is not a ZeroMQ address"), line
+
+
 def test_a_truncated_export_is_refused_by_track_unless_allowed(tmp_path, capsys):
     model = MarkerModel.from_yaml(INDEX_FINGER)
     data, _ = simulate(model, seconds=0.5, rate=100.0, seed=2)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from ..errors import ArticError
-from .common import StopOnSignals, add_model_arguments, command, load_model
+from .common import StopOnSignals, add_model_arguments, command, flag_names, load_model
 
 
 def _preview_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,7 +28,7 @@ def run_preview(args: argparse.Namespace) -> int:
         raise ArticError(f"--sweep-s {args.sweep_s} must be > 0 and --seconds {args.seconds} >= 0, in s")
     model = load_model(args)
     stop = threading.Event()
-    with Scene(model, zmq_url=args.zmq_url, labels=True) as scene, StopOnSignals(stop):
+    with flag_names({"zmq_url": "--zmq-url"}), Scene(model, zmq_url=args.zmq_url, labels=True) as scene, StopOnSignals(stop):
         print(f"MeshCat: {scene.url}", flush=True)
         for kind, names in frame_names(model).items():
             print(f"{kind}: {', '.join(names)}")

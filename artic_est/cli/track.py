@@ -208,7 +208,8 @@ class Viewers:
         if self.args.viz or self.args.replay:
             from ..viz import LiveView, MeshcatServer
 
-            self.server = MeshcatServer(self.args.zmq_url)
+            with flag_names({"zmq_url": "--zmq-url"}):
+                self.server = MeshcatServer(self.args.zmq_url)
             if self.args.viz:
                 try:
                     self.view = LiveView(self.model, server=self.server)

@@ -144,7 +144,7 @@ class LiveView:
             receive.close()
         if status != "ready":
             self.close()
-            raise ArticError(f"--viz: {message}")
+            raise ArticError(f"the live display: {message}")
         self.url: str = message
         atexit.register(self.close)
 

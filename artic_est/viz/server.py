@@ -17,7 +17,7 @@ from typing import Any
 from ..errors import ArticError
 
 JOIN_TIMEOUT_S = 5.0
-"""How long a server given by --zmq-url has to answer [s]."""
+"""How long a server given by its zmq_url has to answer [s]."""
 REPLY_TIMEOUT_MS = 10000
 """How long a drawing command may wait for the server's reply [ms]."""
 NICENESS = 10
@@ -41,12 +41,12 @@ def probe_server(zmq_url: str, timeout_s: float = JOIN_TIMEOUT_S) -> str:
         socket.send(b"url")
         if not socket.poll(int(timeout_s * 1000)):
             raise ArticError(
-                f"--zmq-url: no MeshCat server answers at {zmq_url} within {timeout_s:g} s; "
-                "start one with `meshcat-server` (it prints its zmq_url) or drop --zmq-url to start one"
+                f"zmq_url: no MeshCat server answers at {zmq_url} within {timeout_s:g} s; "
+                "start one with `meshcat-server` (it prints its zmq_url) or give no `zmq_url` to start one"
             )
         return socket.recv().decode("utf-8")
     except zmq.ZMQError as error:
-        raise ArticError(f"--zmq-url: {zmq_url!r} is not a ZeroMQ address ({error}); write e.g. tcp://127.0.0.1:6000") from None
+        raise ArticError(f"zmq_url: {zmq_url!r} is not a ZeroMQ address ({error}); write e.g. tcp://127.0.0.1:6000") from None
     finally:
         socket.close(linger=0)
 
