@@ -187,8 +187,9 @@ def run_batch(
     """Calibrate (as asked) and track every trial; write their files and `out_dir/summary.csv`. Returns the rows in trial order.
 
     Everything is checked first (ArticError, nothing written): names, models, folder, jobs,
-    backend, the scheduler reached, no output that would overwrite an input. Then the trials up to date are skipped (module docstring,
-    "Re-runs"), the calibrations run, then the other trials; a trial that fails is a row saying why.
+    backend, the scheduler reached, no output over an input (`inputs`). Then the trials up to date
+    are skipped (module docstring, "Re-runs"), the calibrations run, then the other trials; a trial
+    that fails is a row saying why.
 
     Args:
         trials: What to track (`manifest.glob_trials`, `manifest.read_manifest`).

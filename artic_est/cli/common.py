@@ -56,9 +56,9 @@ def add_reading_arguments(parser: argparse.ArgumentParser) -> None:
 def flag_names(flags: Mapping[str, str]) -> Iterator[None]:
     """Inside, a library error that names an argument in `flags` is re-raised naming its flag instead (same type, one line).
 
-    The library names an argument at the start of its message (`out_dir /x: ...`, `jobs: ...`) or
-    in backquotes anywhere (`give `calibrate` too`): e.g. {"out_dir": "--out-dir"} makes them
-    `--out-dir /x: ...` and `give --calibrate too`.
+    The library names an argument at the start of its message ("out_dir /x: ...", "jobs: ...") or
+    in backquotes anywhere ("give `calibrate` too"): {"out_dir": "--out-dir", "calibrate":
+    "--calibrate"} makes them "--out-dir /x: ..." and "give --calibrate too".
     """
     try:
         yield
