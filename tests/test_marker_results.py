@@ -9,6 +9,7 @@ that covers the simulated truth at 2σ.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import os
 
 import ezc3d
@@ -107,6 +108,21 @@ def test_c3d_holds_the_markers_the_model_markers_and_the_angles(tmp_path, finger
         assert np.all(points[:, 2 * m + j, 1:] == 0.0)
 
 
+def test_the_model_markers_are_the_tracks_own_models(finger):
+    """A track carries the model it was made with (track_recording sets it): its parameters place the markers, not the
+    argument's; a model with other markers is refused."""
+    model, data, _, track = finger
+    assert track.model is model
+    longer = model.with_params(model.p * 1.1)
+    moved = dataclasses.replace(track, model=longer)
+    expected = np.array([longer.positions(q) for q in track.q[:20]])
+    assert_close(model_markers(model, moved, np.arange(20)), expected, atol=0.0)
+    assert_close(predict_markers(model, moved, np.arange(20)).positions, expected, atol=0.0)
+    assert np.abs(expected - model_markers(model, track, np.arange(20))).max() > 1e-3
+    with pytest.raises(TrackingError, match="the track's model"):
+        model_markers(MarkerModel.from_yaml(CHAIN), track)
+
+
 def test_c3d_of_a_floating_base_has_its_orientation_and_origin(tmp_path, floating):
     model, data, track = floating
     write_results_c3d(tmp_path / "floating.c3d", model, track, data)
@@ -186,12 +202,12 @@ def test_write_angles_c3d_needs_the_recording(tmp_path, finger):
 def test_rows_off_the_frames_are_refused(finger):
     model, data, _, _ = finger
     grid = track_recording(model, data.head(0.5), output_hz=1000.0)[0]
-    with pytest.raises(TrackingError, match="is not a marker frame"):
+    with pytest.raises(TrackingError, match="is not a marker frame.*track without `output_hz`"):
         frame_rows(grid, data.head(0.5).times)
-    with pytest.raises(TrackingError, match="one row per marker frame"):
-        check_frame_grid(model, data.times, 1000.0, "--out r.c3d")
-    check_frame_grid(model, data.times, data.rate, "--out r.c3d")  # the grid is the frames: accepted
-    check_frame_grid(model, data.times, None, "--out r.c3d")
+    with pytest.raises(TrackingError, match="^output_hz 1000: r.c3d has one row per marker frame.*leave `output_hz` out"):
+        check_frame_grid(model, data.times, 1000.0, "r.c3d")
+    check_frame_grid(model, data.times, data.rate, "r.c3d")  # the grid is the frames: accepted
+    check_frame_grid(model, data.times, None, "r.c3d")
 
 
 # gap-filled markers --------------------------------------------------------------------------------
@@ -272,7 +288,7 @@ def test_an_interrupt_while_writing_leaves_no_file(tmp_path, finger, monkeypatch
 
 
 def test_filled_paths_are_checked(tmp_path):
-    with pytest.raises(ArticError, match=r"unknown marker file type '\.tsv'"):
+    with pytest.raises(ArticError, match=r"^path .*x\.tsv: unknown marker file type '\.tsv'"):  # the argument's name, not a flag
         check_filled_path(tmp_path / "x.tsv")
     with pytest.raises(ArticError, match="does not exist"):
         check_filled_path(tmp_path / "nowhere" / "x.trc")
@@ -323,6 +339,32 @@ def test_cli_track_writes_the_c3d_and_the_filled_markers(tmp_path, capsys, recor
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gapless.filled.npz", "gapless.trc", "result.c3d"]
 
 
+def test_cli_track_refine_puts_the_refined_models_markers_in_the_results(tmp_path):
+    """A subject 15 % longer than the config, offsets 3 mm off: with --refine the C3D's <name>_model markers and the
+    gap-filled samples come from the refined model, so they sit nearer the measured and the true markers than without."""
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    p, prm = model.p.copy(), model.params
+    p[prm.segments] *= 1.15
+    p[prm.offsets] += np.random.default_rng(0).normal(0.0, 0.003, prm.offsets.stop - prm.offsets.start)
+    data, truth = simulate(model, seconds=2.0, rate=240.0, noise=0.002, occlusion=0.2, seed=5, params=p)
+    markers = tmp_path / "trial.npz"
+    write_markers(markers, data)
+    m = model.n_markers
+    fit, gap = {}, {}
+    for refine in (False, True):
+        out, filled = tmp_path / f"result_{refine}.c3d", tmp_path / f"filled_{refine}.npz"
+        assert main(["track", "--plugin", "index_finger", "--markers", str(markers), "--out", str(out), "--filled", str(filled),
+                     "--no-tune"] + (["--refine"] if refine else [])) == 0
+        points = read_c3d_back(out)[2] * 1e-3  # [m]
+        fit[refine] = np.sqrt(np.nanmean(np.sum((points[:, :m] - points[:, m : 2 * m]) ** 2, axis=2)))  # measured vs model [m]
+        with np.load(filled_flags_path(filled)) as flags:
+            holes = flags["filled"]
+        filled_markers = read_markers(filled, names=model.marker_names).markers
+        gap[refine] = np.sqrt(np.mean(np.sum((filled_markers[holes] - truth.markers_clean[holes]) ** 2, axis=1)))
+    assert fit[True] < 0.75 * fit[False], fit  # measured 3.4 mm against 5.7 mm (2 mm noise: sqrt(3) x 2 = 3.5 mm)
+    assert gap[True] < 0.5 * gap[False], gap  # measured 1.0 mm against 4.9 mm from the true clean markers
+
+
 def test_cli_c3d_with_output_hz_at_the_frame_rate_is_accepted(tmp_path, recording):
     markers, data = recording
     out = tmp_path / "result.c3d"
@@ -334,12 +376,12 @@ def test_cli_c3d_with_output_hz_at_the_frame_rate_is_accepted(tmp_path, recordin
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--filled", "{tmp}/gapless.tsv"], "unknown marker file type '.tsv'"),
+        (["--filled", "{tmp}/gapless.tsv"], "--filled {tmp}/gapless.tsv: unknown marker file type '.tsv'"),
         (["--filled", "{tmp}/nowhere/gapless.trc"], "does not exist"),
         (["--filled", "{tmp}"], "unknown marker file type ''"),
         (["--filled", "{tmp}/angles.trc", "--out", "{tmp}/angles.filled.npz"], "which is"),
-        (["--filled", "{markers}"], "which is"),
-        (["--out", "{tmp}/result.c3d", "--output-hz", "1000"], "one row per marker frame"),
+        (["--filled", "{markers}"], "--filled {markers}: would write {markers}, which is"),
+        (["--out", "{tmp}/result.c3d", "--output-hz", "1000"], "--output-hz 1000: --out {tmp}/result.c3d has one row per marker frame"),
         (["--filled", "{tmp}/gapless.trc", "--output-hz", "50"], "--output-hz 50: --filled"),
         (["--out", "{tmp}/nowhere/result.c3d"], "does not exist"),
         (["--out", "{tmp}/result.c3d", "--source", "udp://127.0.0.1:9"], "not a live --source"),
@@ -355,7 +397,7 @@ def test_cli_refuses_bad_outputs_before_any_work(tmp_path, capsys, recording, ex
     assert main(argv) == 2
     captured = capsys.readouterr()
     err = captured.err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("error:") and message in err[0], err
+    assert len(err) == 1 and err[0].startswith("error:") and message.format(tmp=tmp_path, markers=markers) in err[0], err
     assert "jerk_psd" not in captured.out and "rows," not in captured.out  # no tuning, no tracking
     assert not list(tmp_path.iterdir()) and os.path.isfile(markers)
 

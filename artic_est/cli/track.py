@@ -18,6 +18,7 @@ from .common import (
     add_model_arguments,
     add_reading_arguments,
     command,
+    flag_names,
     labelled,
     load_model,
     progress_bar,
@@ -88,7 +89,8 @@ def run_track(args: argparse.Namespace) -> int:
     if args.filled:
         from ..files.marker_results import check_filled_path
 
-        check_filled_path(args.filled, keep=(args.out, args.markers))
+        with flag_names({"path": "--filled"}):
+            check_filled_path(args.filled, keep=(args.out, args.markers))
     if args.source and per_frame:
         raise ArticError(f"{per_frame[0]}: holds the recording's markers; track a recording (--markers), not a live --source")
     if args.plot:
@@ -117,8 +119,9 @@ def run_track(args: argparse.Namespace) -> int:
     if per_frame:
         from ..files.marker_results import check_frame_grid
 
-        for what in per_frame:
-            check_frame_grid(model, data.times, args.output_hz, what)  # one row per marker frame: before any work
+        with flag_names({"output_hz": "--output-hz"}):
+            for what in per_frame:
+                check_frame_grid(model, data.times, args.output_hz, what)  # one row per marker frame: before any work
     if not args.no_tune:
         model, scale = tune_jerk_psd(model, data.head(TUNE_SECONDS))
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
@@ -126,6 +129,7 @@ def run_track(args: argparse.Namespace) -> int:
         filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate,
                                              refine=args.refine, consider=args.consider)
     result = smoothed if smoothed is not None else filtered
+    model = result.model or model  # what it was tracked with (--refine: the refined model): its markers are the results'
     errors = None if truth is None else tracking_errors(model, result, truth.time, truth.q)
     print_track_summary(model, result, errors)
     write_angles(args.out, model, result, args.degrees, data=data)
@@ -204,7 +208,8 @@ class Viewers:
         if self.args.viz or self.args.replay:
             from ..viz import LiveView, MeshcatServer
 
-            self.server = MeshcatServer(self.args.zmq_url)
+            with flag_names({"zmq_url": "--zmq-url"}):
+                self.server = MeshcatServer(self.args.zmq_url)
             if self.args.viz:
                 try:
                     self.view = LiveView(self.model, server=self.server)

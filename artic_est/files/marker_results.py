@@ -1,7 +1,8 @@
 """The model's markers from a track: predicted positions and their std, the gap-filled recording, the C3D of results.
 
 A Track's row k holds the configuration q[k] and its covariance q_cov[k] (nv, nv, tangent space);
-the model's marker i is at h_i(q[k]) [m] and, to first order, has the covariance J_i P J_iᵀ with
+the model's marker i is at h_i(q[k]) [m] (h of the model the track was made with, `Track.model`:
+the refined one after `track --refine`) and, to first order, has the covariance J_i P J_iᵀ with
 J_i = d h_i / d v (3, nv, LOCAL_WORLD_ALIGNED) and P = q_cov[k]: `predict_markers` gives the
 positions and sqrt(diag(J P Jᵀ)) per coordinate. That std is the estimate's uncertainty only: the
 marker noise (where a new measurement would fall) and the parameters' own uncertainty (a calibrated
@@ -58,7 +59,7 @@ from .opensim import base_euler_xyz
 Array = npt.NDArray[np.float64]
 
 FILLED_FORMATS = (".trc", ".c3d", ".csv", ".npz")
-"""Marker files `--filled` writes (`sources.files.write_markers`)."""
+"""Marker files `write_filled` writes (`sources.files.write_markers`)."""
 
 M_PER_MM = 1e-3  # the file's markers are in mm: divided by this, as `sources.c3d.write_c3d` does
 
@@ -84,11 +85,26 @@ def _row_index(track: Track, rows: npt.ArrayLike | None) -> npt.NDArray[np.int64
     return np.arange(len(track)) if rows is None else np.asarray(rows, dtype=np.int64).reshape(-1)
 
 
+def tracked_model(model: MarkerModel, track: Track) -> MarkerModel:
+    """The model that places the track's markers: the one it was tracked with (`Track.model`, e.g. refined), else `model`.
+
+    Raises:
+        TrackingError: the track's model has other markers than `model`.
+    """
+    if track.model is None:
+        return model
+    if track.model.marker_names != model.marker_names:
+        raise TrackingError(f"model: markers {list(model.marker_names)}, the track's model {list(track.model.marker_names)}; "
+                            "give the model the track was made with")
+    return track.model
+
+
 def model_markers(model: MarkerModel, track: Track, rows: npt.ArrayLike | None = None) -> Array:
     """The model's markers (R, M, 3) [m] at the track's rows `rows` (R,) (default all K); NaN at a row that is no estimate.
 
-    `model` is the tracked model, at the parameters the track used.
+    `model` is the tracked model; the track's own `model` (its parameters, refined or not) places them when it has one.
     """
+    model = tracked_model(model, track)
     index = _row_index(track, rows)
     valid = estimated_rows(track)
     positions = np.full((len(index), model.n_markers, 3), np.nan)
@@ -102,13 +118,14 @@ def predict_markers(model: MarkerModel, track: Track, rows: npt.ArrayLike | None
     """The model's markers and their std at the track's rows.
 
     Args:
-        model: The tracked model, at the parameters the track used.
+        model: The tracked model; the track's own `model` (`tracked_model`) is used when it has one.
         track: The estimates; q (K, nq) and q_cov (K, nv, nv) are read.
         rows: Row indices (R,) to predict at (default all K).
 
     Returns:
         positions (R, M, 3) [m] and std (R, M, 3) [m] (see `MarkerPrediction`).
     """
+    model = tracked_model(model, track)
     index = _row_index(track, rows)
     valid = estimated_rows(track)
     positions = np.full((len(index), model.n_markers, 3), np.nan)
@@ -125,7 +142,7 @@ def frame_rows(track: Track, times: npt.ArrayLike) -> npt.NDArray[np.int64]:
     """The track row at each marker frame: (T,) indices, -1 where a frame has no row.
 
     Raises:
-        TrackingError: a track row is not at a frame's time (an output grid: --output-hz).
+        TrackingError: a track row is not at a frame's time (an output grid: `output_hz`).
     """
     times = np.asarray(times, dtype=float)
     if len(track) == len(times) and np.array_equal(track.time, times):
@@ -136,7 +153,7 @@ def frame_rows(track: Track, times: npt.ArrayLike) -> npt.NDArray[np.int64]:
         k = int(np.argmax(off))
         raise TrackingError(
             f"track row {k} at {track.time[k]:.6g} s is not a marker frame: these results are per frame of the recording; "
-            "track without --output-hz"
+            "track without `output_hz`"
         )
     rows = np.full(len(times), -1, dtype=np.int64)
     rows[at] = np.arange(len(track))
@@ -144,10 +161,10 @@ def frame_rows(track: Track, times: npt.ArrayLike) -> npt.NDArray[np.int64]:
 
 
 def check_frame_grid(model: MarkerModel, times: npt.ArrayLike, output_hz: float | None, what: str) -> None:
-    """Refuse an output grid (--output-hz) for results that are per marker frame, unless the grid is the frames.
+    """Refuse an output grid (`output_hz` [Hz]) for results that are per marker frame, unless the grid is the frames.
 
     Args:
-        what: The output, for the message (e.g. "--out result.c3d").
+        what: The output, for the message (e.g. "the C3D of results").
 
     Raises:
         TrackingError: one line naming the rates and the fix.
@@ -159,8 +176,8 @@ def check_frame_grid(model: MarkerModel, times: npt.ArrayLike, output_hz: float 
     if len(grid) != len(times) or not np.array_equal(grid, times):
         rate = (len(times) - 1) / max(float(times[-1] - times[0]), 1e-12)
         raise TrackingError(
-            f"--output-hz {output_hz:g}: {what} has one row per marker frame (about {rate:.6g} Hz), not a {output_hz:g} Hz grid; "
-            "leave --output-hz out (it sets the rows of .csv, .npz, .mot and .sto)"
+            f"output_hz {output_hz:g}: {what} has one row per marker frame (about {rate:.6g} Hz), not a {output_hz:g} Hz grid; "
+            "leave `output_hz` out (it sets the rows of .csv, .npz, .mot and .sto)"
         )
 
 
@@ -224,16 +241,16 @@ def check_filled_path(path: str | os.PathLike, keep: Sequence[str | os.PathLike 
 
     Args:
         path: The gap-filled marker file (`FILLED_FORMATS`).
-        keep: Files neither may be (the recording read, the --out file); None entries are skipped.
+        keep: Files neither may be (the recording read, the angles file); None entries are skipped.
     """
     ext = os.path.splitext(os.fspath(path))[1].lower()
     if ext not in FILLED_FORMATS:
-        raise ArticError(f"--filled {path}: unknown marker file type '{ext}'; write one of {', '.join(FILLED_FORMATS)}")
+        raise ArticError(f"path {path}: unknown marker file type '{ext}'; write one of {', '.join(FILLED_FORMATS)}")
     flags = filled_flags_path(path)
     for other in (k for k in keep if k is not None):
         for target in (path, flags):
             if os.path.abspath(target) == os.path.abspath(other):
-                raise ArticError(f"--filled {path}: would write {target}, which is {other} too; give another name")
+                raise ArticError(f"path {path}: would write {target}, which is {other} too; give another name")
     for target in (path, filled_flags_path(path)):
         check_output_path(target)  # a file name, in a folder that exists and is writable
 
