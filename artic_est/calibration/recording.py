@@ -328,7 +328,9 @@ def calibrate_recording(
     and poses are the result's; its moves along the directions the data leave to the priors are
     undone), the jerk model is tuned there, then `fit_recording` maximises the filter's
     likelihood of every frame. The posterior is the per-frame information at the filtered
-    poses of every frame the filter used, with the prior.
+    poses of every frame the filter used, with the prior; the filter's covariance is that
+    posterior along the directions the fit moved p in and the recording tells (the others are
+    the config's conventions, held).
     """
     import time as wallclock
     from dataclasses import replace
@@ -337,7 +339,7 @@ def calibrate_recording(
     from ..sources.base import MarkerData
     from ..tracking.recording import tune_jerk_psd
     from . import DEFAULT_MIN_RANGE_RAD, _base_prior_from_data, _check_markers, calibrate, calibrated_model
-    from .identifiability import identifiable_covariance, told_part
+    from .identifiability import identified_directions, told_part
 
     start = wallclock.perf_counter()
     markers = _check_markers(model, markers)
@@ -368,7 +370,12 @@ def calibrate_recording(
     covariance = np.zeros_like(information)
     cov_free = np.linalg.inv(information[np.ix_(free, free)] + np.diag(1.0 / prm.std[free] ** 2))
     covariance[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T)
-    filter_covariance = identifiable_covariance(work, information)
+    # the filter's: the posterior along the directions both the fit moved p in (the start told them) and the
+    # recording tells; the others are the config's conventions, held (a filter widened by their prior picks wrong branches)
+    moved, _ = identified_directions(begin, first.information)
+    kept, ratios = identified_directions(begin, information, covariance=moved @ moved.T)
+    filter_covariance = (kept / (1.0 + ratios)) @ kept.T
+    filter_covariance = 0.5 * (filter_covariance + filter_covariance.T)
     return replace(
         first,
         model=calibrated_model(work, fit.params, covariance, filter_covariance),
