@@ -25,12 +25,16 @@ Cost: the update is dense on [q | p] (nv + P_f), in numpy: about 250 µs per ind
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
 
 from .ekf import Estimate, JerkEKF
 from .errors import TrackingError
 from .identifiability import prior_root
+from .kernels.consider import BASE_ROTATION, BASE_XYZ, OFFSET, Q_COLUMN, SEGMENT, consider_update, measured_jacobian, predict_cross
 from .model import MarkerModel
 from .recording_calibration import fit_recording, recording_information
 
@@ -41,6 +45,63 @@ def parameter_covariance(model: MarkerModel) -> Array:
     """The covariance (P, P) of the model's parameters: its calibration posterior, else its prior (diag std²)."""
     cov = model.param_covariance
     return np.diag(model.params.std**2) if cov is None else cov
+
+
+class MeasuredLayout(NamedTuple):
+    """Where each marker's d h / d [q | p_free] is non-zero, as the kernels read it (`kernels.consider`).
+
+    Attributes:
+        cols: Measured index (M, K) of column k of marker i: a q coordinate j < nv, free parameter
+            f at nv + f (unused columns 0).
+        kind, which: How `measured_jacobian` computes that column, and of what (M, K).
+        count: Columns per marker (M,).
+        segment_parent, segment_axis: Each segment's parent joint (S,) and axis in it (S, 3).
+        marker_joint, link_rot: Each marker's joint (M,) and its link's rotation in it (M, 3, 3).
+    """
+
+    cols: npt.NDArray[np.int64]
+    kind: npt.NDArray[np.int64]
+    which: npt.NDArray[np.int64]
+    count: npt.NDArray[np.int64]
+    segment_parent: npt.NDArray[np.int64]
+    segment_axis: Array
+    marker_joint: npt.NDArray[np.int64]
+    link_rot: Array
+
+    @classmethod
+    def of(cls, model: MarkerModel, free: npt.NDArray[np.int64]) -> MeasuredLayout:
+        """The layout of `model` (its parameter Jacobian's structure, `MarkerModel._param_jacobians`) for the free parameters."""
+        column = np.full(len(model.p), -1)
+        column[free] = np.arange(len(free))
+        prm = model.params
+        entries = []
+        for i in range(model.n_markers):
+            params = [] if model.floating else [(c, BASE_XYZ, c) for c in range(3)] + [(3 + c, BASE_ROTATION, c) for c in range(3)]
+            params += [(prm.segments.start + k, SEGMENT, k) for k in np.flatnonzero(model._segment_moves[:, i])]
+            params += [(prm.offsets.start + 3 * i + c, OFFSET, c) for c in range(3)]
+            entries.append([(j, Q_COLUMN, j) for j in np.flatnonzero(model._support[i])])
+            entries[-1] += [(model.nv + column[p], kind, which) for p, kind, which in params if column[p] >= 0]
+        table = np.zeros((3, model.n_markers, max(map(len, entries))), dtype=np.int64)  # cols, kind, which
+        for i, e in enumerate(entries):
+            table[:, i, : len(e)] = np.array(e, dtype=np.int64).reshape(-1, 3).T
+        return cls(
+            *table,
+            np.array([len(e) for e in entries], dtype=np.int64),
+            np.array([model.pin_model.parents[j] for j in model._segment_joint], dtype=np.int64),
+            np.array([rot @ axis for rot, axis in zip(model._segment_parent_rot, model._segment_axis)]).reshape(-1, 3),
+            model._marker_joint,
+            model._link_rot,
+        )
+
+    @property
+    def constants(self) -> tuple:
+        """`measured_jacobian`'s arguments from segment_parent to count."""
+        return self.segment_parent, self.segment_axis, self.marker_joint, self.link_rot, self.kind, self.which, self.count
+
+
+def base_jexp(model: MarkerModel) -> Array:
+    """Jexp3 (3, 3) of a fixed base's rotation vector (zeros for a floating base, whose pose is in q)."""
+    return np.zeros((3, 3)) if model.floating else pin.Jexp3(model._base_r)
 
 
 class ParameterEKF(JerkEKF):
@@ -70,9 +131,11 @@ class ParameterEKF(JerkEKF):
         self.cross = np.zeros((3 * self.nv, len(self.free)))  # C = cov(x, p)
         self._lower, self._upper = model.params.lower[self.free], model.params.upper[self.free]
         self._dp = np.zeros(len(self.free))
-        self._measured = np.r_[: self.nv, 3 * self.nv : 3 * self.nv + len(self.free)]  # [q | p] in the state
-        self._cap = self._max_variance  # applied here, to C's rows as well (the kernel would scale P_xx alone)
+        self._cap = self._max_variance  # applied by predict_cross, to C's rows as well (predict_state would scale P_xx alone)
         self._max_variance = np.full(self.nv, np.inf)
+        self._layout = MeasuredLayout.of(self.model, self.free)
+        self._u = np.zeros((self.model.n_markers, 3, self._layout.cols.shape[1]))  # the markers' Jacobian columns
+        self._base_jexp = base_jexp(self.model)
 
     @property
     def params(self) -> Array:
@@ -104,68 +167,29 @@ class ParameterEKF(JerkEKF):
 
     def _predict_to(self, t: float) -> float:
         dt = super()._predict_to(t)
-        if dt > 0:  # C <- F C, per coordinate F = [[1, dt, dt²/2], [0, 1, dt], [0, 0, 1]]
-            nv, c = self.nv, self.cross
-            c[:nv] += dt * c[nv : 2 * nv] + 0.5 * dt * dt * c[2 * nv :]
-            c[nv : 2 * nv] += dt * c[2 * nv :]
-            over = np.flatnonzero(np.diag(self.cov)[:nv] > self._cap)
-            if over.size:  # a coordinate nothing observes stays within its range: scale its rows of P and C together
-                scale = np.ones(3 * nv)
-                for b in range(3):
-                    scale[b * nv + over] = np.sqrt(self._cap[over] / np.diag(self.cov)[over])
-                self.cov *= scale[:, None] * scale[None, :]
-                self.cross *= scale[:, None]
-                self._q_std = np.sqrt(np.diag(self.cov)[:nv])
+        if dt > 0:  # C <- F C; the joint-range cap on P_xx and C's rows together
+            predict_cross(self.cov, self.cross, dt, self._cap, self._q_std)
         return dt
 
     def _measure(self, t: float, frame: Array) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], Array, int, int, float, float]:
-        nv, n_f = self.nv, len(self.free)
-        positions, jac = self.model.kinematics(self.q)
-        residual = frame - positions  # (M, 3) [m]
-        if np.isinf(frame).any():
+        model = self.model
+        positions, jac = model.kinematics(self.q)
+        measured_jacobian(
+            jac, positions, model._placements, model._rot_base, model._trans_base, self._base_jexp, *self._layout.constants, self._u
+        )
+        m = model.n_markers
+        used, gated, q_std = np.empty(m, np.bool_), np.empty(m, np.bool_), np.empty(self.nv)
+        coupling_residual = -(self._coupling @ model.difference(self._zero, self.q)) if len(self._coupling) else self._no_coupling
+        nis, n_used, n_gated, logdet = consider_update(
+            self.cov, self.cross, self.p_cov, self.va, self._u, self._layout.cols, self._layout.count, frame, positions,
+            self.variance, self.gate, self._coupling, coupling_residual, self._coupling_variance, self.refine, self._dq, self._dp,
+            used, gated, q_std,
+        )
+        if n_used == -1:
             raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
-        visible = ~np.isnan(frame).any(axis=1)
-        u = np.concatenate([jac, self.model.param_jacobian(positions)[:, :, self.free]], axis=2)  # (M, 3, nv + P_f)
-        # the measured block [q | p] of the joint covariance, and its columns for the whole state
-        p_zm = np.block([[self.cov[:, :nv], self.cross], [self.cross[:nv].T, self.p_cov]])  # (3 nv + P_f, n)
-        p_m = p_zm[self._measured]  # (n, n)
-        gated = np.zeros(self.model.n_markers, dtype=bool)
-        rows = np.flatnonzero(visible)
-        if rows.size:
-            s_m = u[rows] @ p_m @ u[rows].transpose(0, 2, 1) + self.variance[rows, None, None] * np.eye(3)  # (k, 3, 3)
-            d2 = np.einsum("ki,ki->k", residual[rows], np.linalg.solve(s_m, residual[rows][:, :, None])[:, :, 0])
-            gated[rows] = d2 > self.gate
-        used = visible & ~gated
-        rows = np.flatnonzero(used)
-        n_c = len(self._coupling)
-        if rows.size == 0:
-            return used, gated, np.sqrt(np.maximum(np.diag(self.cov)[:nv], 0.0)), 0, int(gated.sum()), 0.0, 0.0
-        h = u[rows].reshape(-1, nv + n_f)  # (3k, n)
-        r = residual[rows].reshape(-1)
-        variance = np.repeat(self.variance[rows], 3)
-        if n_c:
-            h = np.vstack([h, np.hstack([self._coupling, np.zeros((n_c, n_f))])])
-            r = np.concatenate([r, -(self._coupling @ self.model.difference(self._zero, self.q))])
-            variance = np.concatenate([variance, self._coupling_variance])
-        g = h @ p_zm.T  # cov(y, state) (3k + n_c, 3 nv + P_f)
-        s = g[:, self._measured] @ h.T + np.diag(variance)
-        chol = np.linalg.cholesky(s)
-        white = np.linalg.solve(chol, np.column_stack([g, r]))  # L^-1 [G | r] (a small dense solve beats a triangular call's overhead here)
-        white_g, white_r = white[:, :-1], white[:, -1]
-        dz = white_g.T @ white_r  # K r = G' S^-1 r
-        x = 3 * nv
-        wx, wp = white_g[:, :x], white_g[:, x:]
-        self.cov -= wx.T @ wx
-        self.cov = 0.5 * (self.cov + self.cov.T)
-        self.cross -= wx.T @ wp
-        if self.refine:
-            self.p_cov -= wp.T @ wp
-            self.p_cov = 0.5 * (self.p_cov + self.p_cov.T)
-        self.va += dz[nv:x]
-        self._dq[:] = dz[:nv]
-        self._dp = dz[x:]
-        nis, logdet = float(white_r @ white_r), 2.0 * float(np.sum(np.log(np.diag(chol))))
-        return used, gated, np.sqrt(np.maximum(np.diag(self.cov)[:nv], 0.0)), int(rows.size), int(gated.sum()), nis, logdet
+        if n_used == -2:
+            raise TrackingError(f"covariance: the innovation covariance at t={t} s is not positive definite; give a positive semi-definite covariance")
+        return used, gated, q_std, n_used, n_gated, nis, logdet
 
     def _apply(self, dq: Array) -> None:
         super()._apply(dq)
@@ -173,6 +197,7 @@ class ParameterEKF(JerkEKF):
             p = self.model.p.copy()
             p[self.free] = np.clip(p[self.free] + self._dp, self._lower, self._upper)
             self.model.set_params(p)
+            self._base_jexp = base_jexp(self.model)
 
     def _restart(self, t: float, frame: Array) -> Estimate:
         """Restart by IK as JerkEKF does; the pose's dependence on p enters its covariance and C.

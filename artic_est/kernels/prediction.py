@@ -61,6 +61,17 @@ def predict_covariance(cov: np.ndarray, dt: float, psd: np.ndarray) -> None:
 
 
 @_jit
+def scale_coordinate(cov: np.ndarray, nv: int, k: int, f: float) -> None:
+    """Scale the q, qd, qdd rows and columns of coordinate k in P (3 nv, 3 nv) by f, in place (their diagonal by f²)."""
+    n = cov.shape[0]
+    for b in range(3):
+        idx = b * nv + k
+        for c in range(n):
+            cov[idx, c] *= f
+            cov[c, idx] *= f
+
+
+@_jit
 def predict_state(
     va: np.ndarray, cov: np.ndarray, dt: float, psd: np.ndarray, max_variance: np.ndarray, q_std: np.ndarray
 ) -> np.ndarray:
@@ -74,7 +85,6 @@ def predict_state(
     predicted std of q.
     """
     nv = psd.shape[0]
-    n = cov.shape[0]
     dq = np.empty(nv)
     for k in range(nv):
         dq[k] = (va[k] + 0.5 * dt * va[nv + k]) * dt
@@ -82,11 +92,7 @@ def predict_state(
     predict_covariance(cov, dt, psd)
     for k in range(nv):
         if cov[k, k] > max_variance[k]:
-            f = np.sqrt(max_variance[k] / cov[k, k])
-            for b in range(3):
-                idx = b * nv + k
-                for c in range(n):
-                    cov[idx, c] *= f
-                    cov[c, idx] *= f
+            scale_coordinate(cov, nv, k, np.sqrt(max_variance[k] / cov[k, k]))
         q_std[k] = np.sqrt(cov[k, k])
     return dq
+
