@@ -157,6 +157,62 @@ def _cross_term(g: np.ndarray, r: int, hv: np.ndarray, hj: np.ndarray, n: int, n
     return acc
 
 
+BLAS_MIN_X = 36  # from 3 nv = 36 (nv 12) up, the whitening L⁻¹ [G | r] is a BLAS product
+
+
+@_jit
+def _downdate(cov: np.ndarray, cross: np.ndarray, p_cov: np.ndarray, w: np.ndarray, n: int, refine: bool) -> None:
+    """P_xx -= Wx' Wx, C -= Wx' Wp and (refine) Σ_pp -= Wp' Wp from the first n rows of w = [Wx | Wp | ...], symmetrised.
+
+    BLAS products at every size (explicit loops lose here even on the index finger: short rows).
+    """
+    x, nf = cov.shape[0], p_cov.shape[0]
+    wx = np.ascontiguousarray(w[:n, :x])
+    wp = np.ascontiguousarray(w[:n, x : x + nf])
+    cov -= wx.T @ wx
+    cross -= wx.T @ wp
+    _symmetrise(cov)
+    if refine:
+        p_cov -= wp.T @ wp
+        _symmetrise(p_cov)
+
+
+@_jit
+def _forward_solve(lower: np.ndarray, b: np.ndarray, n: int) -> None:
+    """b[:n] <- L⁻¹ b[:n] in place, L the lower triangle of lower (n, n), row by row."""
+    for r in range(n):
+        br = b[r]
+        for k in range(r):
+            f = lower[r, k]
+            bk = b[k]
+            for c in range(b.shape[1]):
+                br[c] -= f * bk[c]
+        inv = 1.0 / lower[r, r]
+        for c in range(b.shape[1]):
+            br[c] *= inv
+
+
+@_jit
+def _lower_inverse(lower: np.ndarray) -> np.ndarray:
+    """L⁻¹ (n, n) of the lower triangle L of lower (n, n)."""
+    n = lower.shape[0]
+    inv = np.zeros((n, n))
+    for r in range(n):
+        inv[r, r] = 1.0
+    _forward_solve(lower, inv, n)
+    return inv
+
+
+@_jit
+def _symmetrise(a: np.ndarray) -> None:
+    """a <- (a + a') / 2 in place."""
+    for r in range(a.shape[0]):
+        for c in range(r):
+            v = 0.5 * (a[r, c] + a[c, r])
+            a[r, c] = v
+            a[c, r] = v
+
+
 @_jit
 def consider_update(
     cov: np.ndarray,
@@ -277,44 +333,24 @@ def consider_update(
             for k in range(c):
                 acc -= s[r, k] * s[c, k]
             s[r, c] = acc / s[c, c]
-    logdet, nis = 0.0, 0.0
-    for r in range(n):  # [W | w] = L⁻¹ [G | r], row by row
-        gr = g[r]
-        for k in range(r):
-            f = s[r, k]
-            gk = g[k]
-            for c in range(big + 1):
-                gr[c] -= f * gk[c]
-        inv = 1.0 / s[r, r]
-        for c in range(big + 1):
-            gr[c] *= inv
+    logdet = 0.0
+    for r in range(n):
         logdet += 2.0 * np.log(s[r, r])
-        nis += gr[big] * gr[big]
+    if x >= BLAS_MIN_X:  # [W | w] = L⁻¹ [G | r]
+        g = _lower_inverse(s) @ g[:n]
+    else:
+        _forward_solve(s, g, n)
+    nis = 0.0
+    for r in range(n):
+        nis += g[r, big] * g[r, big]
     dz = np.zeros(big)  # W' w
     for r in range(n):
         wr = g[r, big]
         for c in range(big):
             dz[c] += wr * g[r, c]
-    for r in range(n):
-        gr = g[r]
-        for a in range(x):
-            w = gr[a]
-            for c in range(a, x):
-                cov[a, c] -= w * gr[c]
-            for c in range(nf):
-                cross[a, c] -= w * gr[x + c]
-        if refine:
-            for a in range(nf):
-                w = gr[x + a]
-                for c in range(a, nf):
-                    p_cov[a, c] -= w * gr[x + c]
-    for a in range(x):
-        for c in range(a):
-            cov[a, c] = cov[c, a]
+    _downdate(cov, cross, p_cov, g, n, refine)
     if refine:
         for a in range(nf):
             dp[a] = dz[x + a]
-            for c in range(a):
-                p_cov[a, c] = p_cov[c, a]
     _hand_out(cov, va, dz, dq, q_std)
     return nis, n_used, n_gated, logdet
