@@ -54,7 +54,7 @@ class MeasuredLayout(NamedTuple):
         cols: Measured index (M, K) of column k of marker i: a q coordinate j < nv, free parameter
             f at nv + f (unused columns 0).
         kind, which: How `measured_jacobian` computes that column, and of what (M, K).
-        count: Columns per marker (M,).
+        n_columns: Columns per marker (M,).
         segment_parent, segment_axis: Each segment's parent joint (S,) and axis in it (S, 3).
         marker_joint, link_rot: Each marker's joint (M,) and its link's rotation in it (M, 3, 3).
     """
@@ -62,7 +62,7 @@ class MeasuredLayout(NamedTuple):
     cols: npt.NDArray[np.int64]
     kind: npt.NDArray[np.int64]
     which: npt.NDArray[np.int64]
-    count: npt.NDArray[np.int64]
+    n_columns: npt.NDArray[np.int64]
     segment_parent: npt.NDArray[np.int64]
     segment_axis: Array
     marker_joint: npt.NDArray[np.int64]
@@ -74,29 +74,26 @@ class MeasuredLayout(NamedTuple):
         column = np.full(len(model.p), -1)
         column[free] = np.arange(len(free))
         prm = model.params
-        entries = []
+        entries: list[list[tuple[int, int, int]]] = []  # per marker: (column, kind, which)
         for i in range(model.n_markers):
             params = [] if model.floating else [(c, BASE_XYZ, c) for c in range(3)] + [(3 + c, BASE_ROTATION, c) for c in range(3)]
-            params += [(prm.segments.start + k, SEGMENT, k) for k in np.flatnonzero(model._segment_moves[:, i])]
+            params += [(prm.segments.start + int(k), SEGMENT, int(k)) for k in np.flatnonzero(model._segment_moves[:, i])]
             params += [(prm.offsets.start + 3 * i + c, OFFSET, c) for c in range(3)]
-            entries.append([(j, Q_COLUMN, j) for j in np.flatnonzero(model._support[i])])
-            entries[-1] += [(model.nv + column[p], kind, which) for p, kind, which in params if column[p] >= 0]
+            entries.append([(int(j), Q_COLUMN, int(j)) for j in np.flatnonzero(model._support[i])])
+            entries[-1] += [(model.nv + int(column[p]), kind, which) for p, kind, which in params if column[p] >= 0]
         table = np.zeros((3, model.n_markers, max(map(len, entries))), dtype=np.int64)  # cols, kind, which
         for i, e in enumerate(entries):
             table[:, i, : len(e)] = np.array(e, dtype=np.int64).reshape(-1, 3).T
         return cls(
-            *table,
+            table[0],
+            table[1],
+            table[2],
             np.array([len(e) for e in entries], dtype=np.int64),
             np.array([model.pin_model.parents[j] for j in model._segment_joint], dtype=np.int64),
             np.array([rot @ axis for rot, axis in zip(model._segment_parent_rot, model._segment_axis)]).reshape(-1, 3),
             model._marker_joint,
             model._link_rot,
         )
-
-    @property
-    def constants(self) -> tuple:
-        """`measured_jacobian`'s arguments from segment_parent to count."""
-        return self.segment_parent, self.segment_axis, self.marker_joint, self.link_rot, self.kind, self.which, self.count
 
 
 def base_jexp(model: MarkerModel) -> Array:
@@ -174,21 +171,25 @@ class ParameterEKF(JerkEKF):
     def _measure(self, t: float, frame: Array) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_], Array, int, int, float, float]:
         model = self.model
         positions, jac = model.kinematics(self.q)
+        lay = self._layout
         measured_jacobian(
-            jac, positions, model._placements, model._rot_base, model._trans_base, self._base_jexp, *self._layout.constants, self._u
+            jac, positions, model._placements, model._rot_base, model._trans_base, self._base_jexp, lay.segment_parent,
+            lay.segment_axis, lay.marker_joint, lay.link_rot, lay.kind, lay.which, lay.n_columns, self._u,
         )
         m = model.n_markers
         used, gated, q_std = np.empty(m, np.bool_), np.empty(m, np.bool_), np.empty(self.nv)
         coupling_residual = -(self._coupling @ model.difference(self._zero, self.q)) if len(self._coupling) else self._no_coupling
         nis, n_used, n_gated, logdet = consider_update(
-            self.cov, self.cross, self.p_cov, self.va, self._u, self._layout.cols, self._layout.count, frame, positions,
+            self.cov, self.cross, self.p_cov, self.va, self._u, lay.cols, lay.n_columns, frame, positions,
             self.variance, self.gate, self._coupling, coupling_residual, self._coupling_variance, self.refine, self._dq, self._dp,
             used, gated, q_std,
         )
         if n_used == -1:
             raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
         if n_used == -2:
-            raise TrackingError(f"covariance: the innovation covariance at t={t} s is not positive definite; give a positive semi-definite covariance")
+            raise TrackingError(
+                f"covariance: the innovation covariance at t={t} s is not positive definite; give a positive semi-definite covariance"
+            )
         return used, gated, q_std, n_used, n_gated, nis, logdet
 
     def _apply(self, dq: Array) -> None:

@@ -36,7 +36,7 @@ def measured_jacobian(
     link_rot: np.ndarray,
     kind: np.ndarray,
     which: np.ndarray,
-    count: np.ndarray,
+    n_columns: np.ndarray,
     u: np.ndarray,
 ) -> None:
     """The non-zero columns u (M, 3, K) of each marker's d h / d [q | p] (what `MarkerModel.param_jacobian` gives for p).
@@ -53,11 +53,11 @@ def measured_jacobian(
         placements: Joint placements (n_joints, 12) (column-major rotation, translation) at that pose.
         rot_base, trans_base: world_R_root (3, 3), world_p_root (3,) [m]; base_jexp (3, 3).
         marker_joint: Joint of each marker (M,); link_rot: the marker link's rotation in it (M, 3, 3).
-        count: Columns used per marker (M,).
+        n_columns: Columns used per marker (M,).
     """
     for i in range(positions.shape[0]):
         pl = placements[marker_joint[i]]
-        for k in range(count[i]):
+        for k in range(n_columns[i]):
             w = which[i, k]
             kd = kind[i, k]
             if kd == Q_COLUMN:
@@ -148,12 +148,12 @@ def _row_times(pm: np.ndarray, hv: np.ndarray, hj: np.ndarray, n: int, out: np.n
 
 
 @_jit
-def _cross_term(g: np.ndarray, r: int, hv: np.ndarray, hj: np.ndarray, n: int, nv: int, x: int) -> float:
-    """(h P[m, :])_r h_s' for row r of g = H P[m, :] and a measurement row h_s (non-zeros hv at measured hj)."""
+def _cross_term(g: np.ndarray, r: int, hv: np.ndarray, hs: np.ndarray, n: int) -> float:
+    """(H P[m, :])_r h_s' for row r of g = H P[m, :] and a measurement row h_s (n non-zeros hv at state indices hs)."""
     acc = 0.0
+    gr = g[r]
     for k in range(n):
-        j = hj[k]
-        acc += g[r, j if j < nv else x + j - nv] * hv[k]
+        acc += gr[hs[k]] * hv[k]
     return acc
 
 
@@ -221,7 +221,7 @@ def consider_update(
     va: np.ndarray,
     u: np.ndarray,
     cols: np.ndarray,
-    count: np.ndarray,
+    n_columns: np.ndarray,
     frame: np.ndarray,
     positions: np.ndarray,
     variance: np.ndarray,
@@ -246,7 +246,7 @@ def consider_update(
     Args:
         cov, cross, p_cov: P_xx (3 nv, 3 nv), C (3 nv, F), Σ_pp (F, F), updated in place.
         va: [qd | qdd] (2 nv,), corrected in place.
-        u, cols, count: Marker i's non-zero Jacobian columns u[i, :, :count[i]] (M, 3, K) at measured
+        u, cols, n_columns: Marker i's non-zero Jacobian columns u[i, :, :n_columns[i]] (M, 3, K) at measured
             indices cols[i] (M, K) (q coordinate j < nv, parameter j - nv after).
         frame: Measured positions (M, 3) [m], NaN rows are missing markers; positions: predicted (M, 3) [m].
         variance: Marker noise variance (M,) [m²]; gate: chi-square threshold (3 dof).
@@ -273,6 +273,7 @@ def consider_update(
     g = np.empty((rows_max, big + 1))  # [G | r], whitened in place to [W | w]
     hv = np.empty((rows_max, width))  # each row of H: its non-zeros and their measured indices
     hj = np.empty((rows_max, width), np.int64)
+    hs = np.empty((rows_max, width), np.int64)  # the same as indices into the state [x | p]
     hn = np.empty(rows_max, np.int64)
     noise = np.empty(rows_max)
     s3 = np.empty((3, 3))
@@ -283,16 +284,18 @@ def consider_update(
         if np.isnan(residual[i, 0]) or np.isnan(residual[i, 1]) or np.isnan(residual[i, 2]):
             continue
         for r in range(3):
-            hn[row + r] = count[i]
-            for k in range(count[i]):
+            hn[row + r] = n_columns[i]
+            for k in range(n_columns[i]):
+                j = cols[i, k]
                 hv[row + r, k] = u[i, r, k]
-                hj[row + r, k] = cols[i, k]
-            _row_times(pm, hv[row + r], hj[row + r], count[i], g[row + r])
+                hj[row + r, k] = j
+                hs[row + r, k] = j if j < nv else x + j - nv
+            _row_times(pm, hv[row + r], hj[row + r], n_columns[i], g[row + r])
             g[row + r, big] = residual[i, r]
             noise[row + r] = variance[i]
         for r in range(3):
             for c in range(r + 1):
-                s3[r, c] = _cross_term(g, row + r, hv[row + c], hj[row + c], count[i], nv, x)
+                s3[r, c] = _cross_term(g, row + r, hv[row + c], hs[row + c], n_columns[i])
             s3[r, r] += variance[i]
         if _mahalanobis3(s3, residual[i]) > gate:
             gated[i] = True
@@ -311,6 +314,7 @@ def consider_update(
         for a in range(nv):
             hv[row, a] = coupling[j, a]
             hj[row, a] = a
+            hs[row, a] = a
         _row_times(pm, hv[row], hj[row], nv, g[row])
         g[row, big] = coupling_residual[j]
         noise[row] = coupling_variance[j]
@@ -319,7 +323,7 @@ def consider_update(
     s = np.empty((n, n))  # the lower triangle of S, then of its Cholesky factor L
     for r in range(n):
         for c in range(r + 1):
-            s[r, c] = _cross_term(g, r, hv[c], hj[c], hn[c], nv, x)
+            s[r, c] = _cross_term(g, r, hv[c], hs[c], hn[c])
         s[r, r] += noise[r]
     for c in range(n):
         d = s[c, c]
