@@ -10,6 +10,12 @@ numpy      the same cycle by a straightforward numpy EKF on the index finger (de
 parts      where a cycle's time goes: each kernel and Pinocchio call of a cycle timed alone at a
            live filter state; the remainder is Python glue in JerkEKF.
 sweep      the cycle on fixed-base chains of 4 to 26 DOF (DOF + 3 markers).
+consider   the same cycle by `ParameterEKF` (the model's parameters in the state: consider, and
+           refine), beside the plain JerkEKF's, their runs interleaved (plain, consider, refine, plain,
+           ...), on the index finger and the hand plugin; the parameter covariance diagonal at a tenth
+           of the prior std (as a calibration leaves it; the cost does not depend on its values).
+           `--consider-only` runs this alone (e.g. against an older checkout on PYTHONPATH: the
+           ratio of two versions, run alternately).
 offline    N minutes of 480 Hz index-finger data through `track_recording(smooth=True)`, then the
            same as `filter_recording(record=True)` + `rts_smooth` timed apart. Goal: 10 min <= 20 s.
 """
@@ -18,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 
 import numba
 import numpy as np
@@ -25,6 +32,8 @@ import numpy as np
 import artic_est.ekf as ekf_module
 from artic_est.ekf import JerkEKF
 from artic_est.kernels import jerk_transition
+from artic_est.model import MarkerModel
+from artic_est.refine import ParameterEKF
 from artic_est.smoother import rts_smooth
 from artic_est.sources.sim import simulate
 from artic_est.tracking import filter_recording, smoothed_track, track_recording, tracking_errors
@@ -169,6 +178,54 @@ def bench_parts(model, args, cycle_us: float) -> list[list]:
     return rows
 
 
+def measure_interleaved(fns: dict[str, Callable[[], object]], args) -> dict[str, Stats]:
+    """`measure` of each fn, one run of each in turn (a, b, c, a, b, ...): the machine's drift falls on all alike.
+
+    The Stats combine the runs: median, p95, p99 and mean are the median of the runs' own, best_us
+    and spread_us those of the run medians.
+    """
+    runs: dict[str, list[Stats]] = {name: [] for name in fns}
+    for fn in fns.values():
+        measure(fn, calls=1, runs=1, warmup=args.warmup)
+    for _ in range(args.runs):
+        for name, fn in fns.items():
+            runs[name].append(measure(fn, calls=args.calls, runs=1, warmup=0))
+    out = {}
+    for name, stats in runs.items():
+        medians = [s.median_us for s in stats]
+        out[name] = Stats(
+            float(np.median(medians)),
+            float(np.median([s.p95_us for s in stats])),
+            float(np.median([s.p99_us for s in stats])),
+            float(np.median([s.mean_us for s in stats])),
+            min(medians),
+            max(medians) - min(medians),
+            sum(s.n for s in stats),
+        )
+    return out
+
+
+def bench_consider(models: list[tuple[str, MarkerModel]], args) -> tuple[dict[str, Stats], list[list]]:
+    """The frame cycle of JerkEKF, ParameterEKF(consider) and ParameterEKF(refine) per model, interleaved."""
+    results: dict[str, Stats] = {}
+    rows = []
+    for name, model in models:
+        data, _ = recording(model)
+        covariance = np.diag((0.1 * model.params.std) ** 2)
+        filters = {
+            "plain": JerkEKF(model),
+            "consider": ParameterEKF(model, covariance=covariance),
+            "refine": ParameterEKF(model, covariance=covariance, refine=True),
+        }
+        replays = {f"{name}/interleaved_{key}_cycle": Replay(filt, data.times, data.markers).cycle for key, filt in filters.items()}
+        stats = measure_interleaved(replays, args)
+        results.update(stats)
+        plain, consider, refine = (stats[f"{name}/interleaved_{key}_cycle"].median_us for key in filters)
+        size = f"{model.nv}/{model.n_markers}/{len(filters['consider'].free)}"
+        rows.append([name, size, plain, consider, refine, consider / plain, refine / plain])
+    return results, rows
+
+
 def bench_offline(minutes: float, seed: int) -> tuple[list[list], dict]:
     model = scenes.index_finger()
     t0 = time.perf_counter()
@@ -209,6 +266,7 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=5, help="runs (their median spread shows the noise)")
     parser.add_argument("--warmup", type=int, default=500, help="untimed cycles first")
     parser.add_argument("--no-sweep", action="store_true", help="skip the DOF sweep")
+    parser.add_argument("--consider-only", action="store_true", help="only the consider / refine cycles beside the plain one")
     parser.add_argument("--offline-minutes", type=float, default=10.0, help="minutes of 480 Hz data offline (0: skip)")
     parser.add_argument("--seed", type=int, default=0, help="simulation seed of the offline run")
     parser.add_argument("--save", metavar="OUT.json", help="write the results as JSON")
@@ -221,6 +279,14 @@ def main() -> None:
 
     finger = scenes.index_finger()
     hands = scenes.hand_scenes()
+    consider_results, consider_rows = bench_consider([("index_finger", finger)] + hands[:1], args)
+    print("### The model's parameters in the filter: consider and refine (ParameterEKF), interleaved with the plain cycle\n")
+    headers = ["case", "nv/M/P_free", "plain µs", "consider µs", "refine µs", "consider / plain", "refine / plain"]
+    print(table(headers, consider_rows) + "\n")
+    if args.consider_only:
+        if args.save:
+            save(args.save, consider_results)
+        return
     results: dict[str, Stats] = {}
     results["index_finger/cycle"] = bench_cycle(finger, args)
     start = JerkEKF(finger)
@@ -263,7 +329,7 @@ def main() -> None:
         print(table(["stage", "s", "µs per frame"], rows))
         print(f"\nRMSE per joint after 0.5 s [deg]: filter {extra['rmse_deg']['filter']}, smoother {extra['rmse_deg']['smoother']}\n")
     if args.save:
-        save(args.save, results, extra)
+        save(args.save, results | consider_results, extra)
 
 
 if __name__ == "__main__":
