@@ -66,13 +66,11 @@ def measured_jacobian(
             elif kd == BASE_XYZ:
                 for r in range(3):
                     u[i, r, k] = 1.0 if r == w else 0.0
-            elif kd == BASE_ROTATION:  # -R [root]x e, e = Jexp3[:, w]
-                d = np.empty(3)
-                for r in range(3):
-                    d[r] = positions[i, r] - trans_base[r]
-                x0 = rot_base[0, 0] * d[0] + rot_base[1, 0] * d[1] + rot_base[2, 0] * d[2]
-                x1 = rot_base[0, 1] * d[0] + rot_base[1, 1] * d[1] + rot_base[2, 1] * d[2]
-                x2 = rot_base[0, 2] * d[0] + rot_base[1, 2] * d[1] + rot_base[2, 2] * d[2]
+            elif kd == BASE_ROTATION:  # -R [root]x e, e = Jexp3[:, w], root = R' (position - t)
+                d0, d1, d2 = positions[i, 0] - trans_base[0], positions[i, 1] - trans_base[1], positions[i, 2] - trans_base[2]
+                x0 = rot_base[0, 0] * d0 + rot_base[1, 0] * d1 + rot_base[2, 0] * d2
+                x1 = rot_base[0, 1] * d0 + rot_base[1, 1] * d1 + rot_base[2, 1] * d2
+                x2 = rot_base[0, 2] * d0 + rot_base[1, 2] * d1 + rot_base[2, 2] * d2
                 e0, e1, e2 = base_jexp[0, w], base_jexp[1, w], base_jexp[2, w]
                 c0, c1, c2 = x1 * e2 - x2 * e1, x2 * e0 - x0 * e2, x0 * e1 - x1 * e0
                 for r in range(3):
