@@ -34,7 +34,8 @@ import pinocchio as pin
 from .ekf import Estimate, JerkEKF
 from .errors import TrackingError
 from .identifiability import prior_root
-from .kernels.consider import BASE_ROTATION, BASE_XYZ, OFFSET, Q_COLUMN, SEGMENT, consider_update, measured_jacobian, predict_cross
+from .kernels import consider_update, measured_jacobian, predict_cross
+from .kernels.consider import BASE_ROTATION, BASE_XYZ, OFFSET, Q_COLUMN, SEGMENT
 from .model import MarkerModel
 from .recording_calibration import fit_recording, recording_information
 

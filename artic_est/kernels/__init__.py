@@ -7,6 +7,8 @@ imported at module level):
   `placement_view`, the joint placements laid out as it reads them.
 * `prediction`: the white-jerk transition and the covariance / state prediction.
 * `update`: the gated measurement update in information form, persistent gating.
+* `consider`: the filter carrying the model's parameters (`refine.ParameterEKF`): their measured
+  Jacobian, the cross-covariance's prediction, the gated update on [q, qd, qdd | p].
 * `limits`: joint limits on q and the velocities at a bound.
 * `smoother`: one backward Rauch–Tung–Striebel step.
 * `assignment`: the costs and results of labelling unlabelled points.
@@ -16,6 +18,7 @@ imported at module level):
 from __future__ import annotations
 
 from .assignment import FORBIDDEN, assignment_costs, missing_age, place_points
+from .consider import consider_update, measured_jacobian, predict_cross
 from .jit import compiled
 from .kinematics import marker_kinematics, placement_view
 from .limits import advance_euclidean, enforce_limits
@@ -29,15 +32,18 @@ __all__ = [
     "advance_euclidean",
     "assignment_costs",
     "compiled",
+    "consider_update",
     "enforce_limits",
     "gated_update",
     "jerk_transition",
     "marker_kinematics",
+    "measured_jacobian",
     "missing_age",
     "persistent_gating",
     "place_points",
     "placement_view",
     "predict_covariance",
+    "predict_cross",
     "predict_state",
     "rts_step",
 ]

@@ -155,9 +155,6 @@ def _cross_term(g: np.ndarray, r: int, hv: np.ndarray, hs: np.ndarray, n: int) -
     return acc
 
 
-BLAS_MIN_X = 36  # from 3 nv = 36 (nv 12) up, the whitening L⁻¹ [G | r] is a BLAS product
-
-
 @_jit
 def _downdate(cov: np.ndarray, cross: np.ndarray, p_cov: np.ndarray, w: np.ndarray, n: int, refine: bool) -> None:
     """P_xx -= Wx' Wx, C -= Wx' Wp and (refine) Σ_pp -= Wp' Wp from the first n rows of w = [Wx | Wp | ...], symmetrised.
@@ -188,17 +185,6 @@ def _forward_solve(lower: np.ndarray, b: np.ndarray, n: int) -> None:
         inv = 1.0 / lower[r, r]
         for c in range(b.shape[1]):
             br[c] *= inv
-
-
-@_jit
-def _lower_inverse(lower: np.ndarray) -> np.ndarray:
-    """L⁻¹ (n, n) of the lower triangle L of lower (n, n)."""
-    n = lower.shape[0]
-    inv = np.zeros((n, n))
-    for r in range(n):
-        inv[r, r] = 1.0
-    _forward_solve(lower, inv, n)
-    return inv
 
 
 @_jit
@@ -338,10 +324,7 @@ def consider_update(
     logdet = 0.0
     for r in range(n):
         logdet += 2.0 * np.log(s[r, r])
-    if x >= BLAS_MIN_X:  # [W | w] = L⁻¹ [G | r]
-        g = _lower_inverse(s) @ g[:n]
-    else:
-        _forward_solve(s, g, n)
+    _forward_solve(s, g, n)  # [W | w] = L⁻¹ [G | r]
     nis = 0.0
     for r in range(n):
         nis += g[r, big] * g[r, big]
