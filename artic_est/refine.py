@@ -213,7 +213,7 @@ class ParameterEKF(JerkEKF):
             seen = ~np.isnan(frame).any(axis=1)
             w = np.repeat(1.0 / self.variance[seen], 3)
             j = jac[seen].reshape(-1, nv)
-            jp = self.model.param_jacobian(positions)[seen][:, :, self.free].reshape(-1, len(self.free))
+            jp = self.model.param_jacobian(positions)[seen][:, :, self.free].reshape(len(w), len(self.free))  # (3 k, P_f)
             gain = np.linalg.solve(j.T @ (w[:, None] * j) + np.eye(nv), j.T @ (w[:, None] * jp))  # (nv, P_f)
             self.cross[:] = 0.0
             self.cross[:nv] = -gain @ self.p_cov

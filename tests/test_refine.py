@@ -165,6 +165,18 @@ def test_the_compiled_update_is_the_schmidt_and_augmented_equations(path, held, 
     assert seen_gated
 
 
+@pytest.mark.parametrize("refine", [False, True], ids=["consider", "refine"])
+def test_every_parameter_held_is_the_plain_filter(finger, refine):
+    """A zero covariance holds every parameter (an empty p block, restarts included): the plain filter's steps."""
+    data, _ = simulate(finger, seconds=0.3, rate=480.0, noise=0.003, occlusion=0.2, seed=1)
+    plain, held = JerkEKF(finger), ParameterEKF(finger, covariance=np.zeros((len(finger.p),) * 2), refine=refine)
+    for t, frame in zip(data.times, data.markers):
+        a, b = plain.step(t, frame), held.step(t, frame)
+        assert_close(b.q, a.q, atol=1e-12)
+        assert_close(b.q_std, a.q_std, atol=1e-12)
+    assert_close(held.log_likelihood, plain.log_likelihood, rtol=1e-12)
+
+
 def test_an_unobserved_joint_keeps_its_correlations_with_the_parameters_within_its_range(finger):
     """The range cap scales a coordinate's rows of P_xx and C together: its correlations with p stay, its std stops at the cap."""
     data, _ = simulate(finger, seconds=0.2, rate=480.0, noise=0.003, seed=8)
