@@ -19,8 +19,11 @@ a marker offset known to ±2 mm widens the angles it decides, instead of biasing
   file, `refine_on_recording` below (the filter-likelihood fit) is the
   consistent way to learn p from the recording; this one is for a stream.
 
-Cost: the update is dense on [q | p] (nv + P_f), in numpy: about 250 µs per index-finger frame
-(4 + 29), ~11× the plain filter's cycle.
+Cost: compiled (`kernels.consider`): the markers' Jacobian columns that can be non-zero
+(`MeasuredLayout`), the gated update in innovation form, C <- F C on the q rows. The 480 Hz cycle
+(`benchmarks/bench_ekf.py --consider-only`): consider 1.6× the plain filter's on the index finger
+(4 + 29), 1.7× on the hand plugin (26 + 64); refine 2.5×, most of the rest `MarkerModel.set_params`
+at every frame.
 """
 
 from __future__ import annotations
