@@ -226,6 +226,15 @@ def bench_consider(models: list[tuple[str, MarkerModel]], args) -> tuple[dict[st
     return results, rows
 
 
+def print_consider(models: list[tuple[str, MarkerModel]], args) -> dict[str, Stats]:
+    """`bench_consider`'s table, printed; returns its Stats."""
+    results, rows = bench_consider(models, args)
+    print("### The model's parameters in the filter: consider and refine (ParameterEKF), interleaved with the plain cycle\n")
+    headers = ["case", "nv/M/P_free", "plain µs", "consider µs", "refine µs", "consider / plain", "refine / plain"]
+    print(table(headers, rows) + "\n")
+    return results
+
+
 def bench_offline(minutes: float, seed: int) -> tuple[list[list], dict]:
     model = scenes.index_finger()
     t0 = time.perf_counter()
@@ -279,15 +288,12 @@ def main() -> None:
 
     finger = scenes.index_finger()
     hands = scenes.hand_scenes()
-    consider_results, consider_rows = bench_consider([("index_finger", finger)] + hands[:1], args)
-    print("### The model's parameters in the filter: consider and refine (ParameterEKF), interleaved with the plain cycle\n")
-    headers = ["case", "nv/M/P_free", "plain µs", "consider µs", "refine µs", "consider / plain", "refine / plain"]
-    print(table(headers, consider_rows) + "\n")
     if args.consider_only:
+        results = print_consider([("index_finger", finger)] + hands[:1], args)
         if args.save:
-            save(args.save, consider_results)
+            save(args.save, results)
         return
-    results: dict[str, Stats] = {}
+    results = {}
     results["index_finger/cycle"] = bench_cycle(finger, args)
     start = JerkEKF(finger)
     data, _ = recording(finger)
@@ -312,6 +318,8 @@ def main() -> None:
         rows = bench_parts(model, args, results[f"{name}/cycle"].median_us)
         print(table(["part", "calls per cycle", "µs per call", "µs per cycle", "% of cycle"], rows) + "\n")
 
+    results |= print_consider([("index_finger", finger)] + hands[:1], args)
+
     if not args.no_sweep:
         rows = []
         for n in scenes.DOF_SWEEP:
@@ -329,7 +337,7 @@ def main() -> None:
         print(table(["stage", "s", "µs per frame"], rows))
         print(f"\nRMSE per joint after 0.5 s [deg]: filter {extra['rmse_deg']['filter']}, smoother {extra['rmse_deg']['smoother']}\n")
     if args.save:
-        save(args.save, results | consider_results, extra)
+        save(args.save, results, extra)
 
 
 if __name__ == "__main__":
