@@ -9,13 +9,14 @@ numpy      the same cycle by a straightforward numpy EKF on the index finger (de
            Joseph form), with the same fast kinematics: the filter algebra is the difference.
 parts      where a cycle's time goes: each kernel and Pinocchio call of a cycle timed alone at a
            live filter state; the remainder is Python glue in JerkEKF.
-sweep      the cycle on fixed-base chains of 4 to 26 DOF (DOF + 3 markers).
 consider   the same cycle by `ParameterEKF` (the model's parameters in the state: consider, and
            refine), beside the plain JerkEKF's, their runs interleaved (plain, consider, refine, plain,
            ...), on the index finger and the hand plugin; the parameter covariance diagonal at a tenth
-           of the prior std (as a calibration leaves it; the cost does not depend on its values).
+           of the prior std (as a calibration leaves it; its values change the cost only through the
+           markers gated).
            `--consider-only` runs this alone (e.g. against an older checkout on PYTHONPATH: the
            ratio of two versions, run alternately).
+sweep      the cycle on fixed-base chains of 4 to 26 DOF (DOF + 3 markers).
 offline    N minutes of 480 Hz index-finger data through `track_recording(smooth=True)`, then the
            same as `filter_recording(record=True)` + `rts_smooth` timed apart. Goal: 10 min <= 20 s.
 """
