@@ -97,3 +97,19 @@ def test_bad_urdf_gives_one_line_naming_the_file_and_the_fix(tmp_path, case):
     assert message.startswith(f"{path}: ") and "\n" not in message
     for fragment in fragments:
         assert fragment in message, message
+
+
+def test_a_marker_link_on_a_moving_joint_is_refused(tmp_path):
+    """A `marker_*` link must hang on a fixed joint; on a revolute one it used to stop being a marker, silently."""
+    urdf = tmp_path / "arm.urdf"
+    urdf.write_text(
+        "<robot name='arm'><link name='base'/><link name='upper'/><link name='marker_tip'/>"
+        "<joint name='shoulder' type='revolute'><parent link='base'/><child link='upper'/><axis xyz='0 0 1'/>"
+        "<limit lower='-1' upper='1' effort='1' velocity='1'/></joint>"
+        "<joint name='tip_joint' type='revolute'><parent link='upper'/><child link='marker_tip'/><origin xyz='0.1 0 0'/>"
+        "<axis xyz='0 0 1'/><limit lower='-1' upper='1' effort='1' velocity='1'/></joint></robot>"
+    )
+    with pytest.raises(ConfigError) as error:
+        read_urdf(urdf)
+    message = str(error.value)
+    assert "link 'marker_tip' is a marker" in message and "revolute joint 'tip_joint'" in message and "\n" not in message

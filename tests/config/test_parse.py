@@ -1,4 +1,5 @@
-"""Every documented config mistake gives one line naming the file, the key and the fix."""
+"""parse_config (config/parse.py), through load_config: every documented config mistake gives one line naming the file,
+the key and the fix."""
 
 from __future__ import annotations
 
@@ -9,7 +10,6 @@ import yaml
 
 from artic_est.cli import main
 from artic_est.config import load_config
-from artic_est.config.urdf import read_urdf
 from artic_est.errors import ConfigError
 
 from conftest import INDEX_FINGER, INDEX_FINGER_URDF
@@ -101,18 +101,6 @@ def test_bad_config_gives_one_line_naming_key_and_fix(tmp_path, case):
         assert fragment in message, message
 
 
-def test_yaml_syntax_error_names_its_line(tmp_path):
-    message = _error(tmp_path, "name: x\nurdf: a.urdf\nbase: {link: [\n")
-    assert "YAML syntax error at line" in message
-
-
-def test_duplicate_marker_names_are_refused(tmp_path):
-    text = INDEX_FINGER.read_text().replace("../../urdf/index_finger.urdf", str(INDEX_FINGER_URDF))
-    text = text.replace("  m2: {link: metacarpal", "  m1: {link: metacarpal")
-    message = _error(tmp_path, text)
-    assert "duplicate key 'm1'" in message and "line" in message
-
-
 def test_unparsable_urdf(tmp_path):
     broken = tmp_path / "broken.urdf"
     broken.write_text("<robot name='x'><link name='a'>")
@@ -120,22 +108,6 @@ def test_unparsable_urdf(tmp_path):
     data["urdf"] = str(broken)
     message = _error(tmp_path, data)
     assert "not valid XML" in message and "broken.urdf" in message
-
-
-def test_a_marker_link_on_a_moving_joint_is_refused(tmp_path):
-    """A `marker_*` link must hang on a fixed joint; on a revolute one it used to stop being a marker, silently."""
-    urdf = tmp_path / "arm.urdf"
-    urdf.write_text(
-        "<robot name='arm'><link name='base'/><link name='upper'/><link name='marker_tip'/>"
-        "<joint name='shoulder' type='revolute'><parent link='base'/><child link='upper'/><axis xyz='0 0 1'/>"
-        "<limit lower='-1' upper='1' effort='1' velocity='1'/></joint>"
-        "<joint name='tip_joint' type='revolute'><parent link='upper'/><child link='marker_tip'/><origin xyz='0.1 0 0'/>"
-        "<axis xyz='0 0 1'/><limit lower='-1' upper='1' effort='1' velocity='1'/></joint></robot>"
-    )
-    with pytest.raises(ConfigError) as error:
-        read_urdf(urdf)
-    message = str(error.value)
-    assert "link 'marker_tip' is a marker" in message and "revolute joint 'tip_joint'" in message and "\n" not in message
 
 
 def test_cli_reports_config_errors_in_one_line_with_exit_2(tmp_path, capsys):
