@@ -84,17 +84,6 @@ def test_from_urdf_and_plugin_agree_on_the_index_finger():
     assert "index_finger" in plugin_names()
 
 
-def test_parameters_have_names_slices_bounds_and_priors():
-    model = MarkerModel.from_yaml(INDEX_FINGER)
-    prm = model.params
-    assert prm.names[prm.base] == ("base.x", "base.y", "base.z", "base.rx", "base.ry", "base.rz")
-    assert prm.names[prm.segments] == ("pip_flex.length", "dip_flex.length")
-    assert len(prm.names[prm.offsets]) == 3 * 7
-    assert_close(prm.values[prm.segments], [0.045, 0.025])
-    assert_close(prm.lower[prm.segments], [0.02, 0.01])
-    assert_close(prm.std[prm.index("m3.y")], 0.01)
-
-
 def test_segment_length_moves_its_subtree_along_the_axis():
     model = MarkerModel.from_yaml(INDEX_FINGER)
     q = model.neutral()

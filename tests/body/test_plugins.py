@@ -1,0 +1,31 @@
+"""The reference plugins (body/plugins.py): the names installed, each a loadable model, a bad name refused with the list."""
+
+from __future__ import annotations
+
+import pytest
+
+from artic_est.body.model import MarkerModel
+from artic_est.body.plugins import plugin_config_path, plugin_names
+from artic_est.errors import ConfigError
+
+from conftest import ROOT
+
+
+def test_the_names_are_the_folders_holding_a_model_yaml():
+    names = plugin_names()
+    assert names == sorted(p.name for p in (ROOT / "plugins").iterdir() if (p / "model.yaml").is_file())
+    assert {"index_finger", "hand"} <= set(names)
+
+
+@pytest.mark.parametrize("name", plugin_names())
+def test_each_plugin_loads_as_a_model(name):
+    assert plugin_config_path(name) == ROOT / "plugins" / name / "model.yaml"
+    model = MarkerModel.from_plugin(name)
+    assert model.n_markers > 0 and len(model.joint_names) > 0
+
+
+def test_a_bad_name_is_refused_with_the_list():
+    with pytest.raises(ConfigError) as error:
+        plugin_config_path("index_fingr")
+    message = str(error.value)
+    assert message == f"--plugin: 'index_fingr' is not a plugin; valid plugins: {plugin_names()}"
