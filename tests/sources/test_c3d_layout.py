@@ -1,4 +1,5 @@
-"""C3D recordings beyond 65,535 frames: written, read back whole (by us and by ezc3d), never silently cut."""
+"""The C3D byte layout (sources/c3d_layout.py): header, parameters and frame count read without ezc3d; recordings
+beyond 65,535 frames written, read back whole (by us and by ezc3d), never silently cut."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import pytest
 from artic_est.errors import MarkerDataError
 from artic_est.sources import MarkerData
 from artic_est.sources.c3d import read_c3d, write_c3d
+from artic_est.sources.c3d_layout import WORD, ezc3d_frames, frame_count, read_layout, read_to_end
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -137,3 +139,41 @@ def test_truncated_long_file_is_refused_never_cut(tmp_path, long_file):
     raw = long_file[0].read_bytes()
     (tmp_path / "cut.c3d").write_bytes(raw[: len(raw) // 2])
     assert_one_line_error(tmp_path / "cut.c3d", rf"truncated C3D file: POINT:LONG_FRAMES announces {N_FRAMES} frames")
+
+
+def test_the_layout_of_a_short_file_is_its_header_and_parameters(tmp_path):
+    """A 200-frame, 2-marker float file of ours: the layout read by hand agrees with ezc3d and with the data."""
+    path = tmp_path / "short.c3d"
+    write_c3d(path, long_recording(200, t0=1.0))
+    layout = read_layout(str(path))
+    raw = ezc3d.c3d(str(path))
+    assert layout.order == "<" and layout.frame_bytes == 4 * len(LABELS) * 4  # X, Y, Z, residual: float32 each
+    assert layout.number("POINT", "USED") == len(LABELS) == raw["parameters"]["POINT"]["USED"]["value"][0]
+    assert layout.number("POINT", "RATE") == RATE and layout.number("POINT", "NO_SUCH") is None
+    assert frame_count(str(path), layout) == (round(1.0 * RATE), 200)  # first frame (0-based), count
+    assert layout.held() >= 200 and ezc3d_frames(layout) == 200
+
+
+def test_read_to_end_makes_ezc3d_read_every_frame_of_a_file_that_hides_its_count(tmp_path, long_file):
+    path, data, _ = long_file
+    patched = tmp_path / "vicon.c3d"
+    patched.write_bytes(vicon_style(path.read_bytes()))
+    layout = read_layout(str(patched))
+    assert ezc3d_frames(layout) == WORD  # ezc3d alone stops at 65,535
+    read_to_end(str(patched), layout, len(data))
+    assert ezc3d_frames(read_layout(str(patched))) == len(data) == ezc3d.c3d(str(patched))["data"]["points"].shape[2]
+
+
+@pytest.mark.parametrize(
+    ("head", "message"),
+    [
+        (b"", "the file is empty"),
+        (b"\x02\x00" + bytes(600), "byte 2 is not the C3D key"),
+        (b"\x02\x50" + bytes(100), "less than the 512-byte header"),
+    ],
+    ids=["empty", "no key", "short header"],
+)
+def test_what_is_no_c3d_header_is_refused(tmp_path, head, message):
+    (tmp_path / "x.c3d").write_bytes(head)
+    with pytest.raises(MarkerDataError, match=message):
+        read_layout(str(tmp_path / "x.c3d"))
