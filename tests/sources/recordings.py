@@ -1,4 +1,5 @@
-"""What the marker-file tests of tests/sources share: a small recording with gaps, its comparison, a TRC text."""
+"""What the tests of tests/sources share: a small recording with gaps, its comparison, a TRC text, LSL MoCap channels,
+a NaN-aware equality."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ import numpy as np
 import pytest
 
 from artic_est.sources import MarkerData
+
+from conftest import assert_close
 
 LABELS = ("m1", "m2", "m3", "m4")
 
@@ -54,3 +57,24 @@ def trc_text(rate: str = "100", units: str = "mm") -> str:
 def point_rate_offset(raw: bytes) -> int:
     """Byte offset of the POINT:RATE value (float 100) in a file our writer made."""
     return raw.index(b"RATE\t\x00\x04\x00" + struct.pack("<f", 100.0)) + 8
+
+
+def mocap_channels(markers: list[str], unit: str | None = "millimeters", marker_tag: bool = True) -> list[dict[str, str]]:
+    """The desc/channels/channel fields of an LSL MoCap stream: x, y, z per marker (label, marker, type, unit)."""
+    channels = []
+    for marker in markers:
+        for axis in "XYZ":
+            fields = {"label": f"{marker}_{axis}"}
+            if marker_tag:
+                fields.update(marker=marker, type=f"Position{axis}")
+            if unit is not None:
+                fields["unit"] = unit
+            channels.append(fields)
+    return channels
+
+
+def assert_equal_with_nan(actual: np.ndarray, expected: np.ndarray) -> None:
+    """The same shape, NaN in the same places, equal values elsewhere."""
+    assert actual.shape == expected.shape
+    assert np.array_equal(np.isnan(actual), np.isnan(expected))
+    assert_close(actual[~np.isnan(actual)], expected[~np.isnan(expected)], atol=0)

@@ -1,26 +1,24 @@
-"""Simulated mocap: smooth motion inside the limits, and a camera model that injects what it says."""
+"""simulate and SimulatedSource (sources/sim.py): shapes, the true parameters, a camera model that injects what it says,
+settings refused, and the `simulate` command."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 from artic_est.body.model import MarkerModel
 from artic_est.cli import main
 from artic_est.errors import MarkerDataError
-from artic_est.sources import SimulatedSource, Truth, read_markers, read_truth, simulate, write_truth
-from artic_est.sources.sim import OUTLIER_M, SWAP_S, TRUTH_KEYS, truth_path
+from artic_est.sources import SimulatedSource, Truth, read_markers, read_truth, simulate
+from artic_est.sources.sim import OUTLIER_M, SWAP_S
 
-from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
+from conftest import CHAIN, INDEX_FINGER, assert_close
 
 NOISE_RTOL = 0.05  # measured noise std against the asked one
 RATIO_ATOL = 0.01  # measured occlusion ratio against the asked one
 SIGMAS = 5.0  # binomial / Poisson tolerance in standard deviations
-QD_RTOL = 1e-4  # qd against central differences of q at 2 kHz, relative to max |qd|
-QDD_RTOL = 1e-2  # qdd against central differences of qd at 2 kHz (jerk jumps at reach ends)
 
 _MODELS: dict[Path, MarkerModel] = {}
 
@@ -42,21 +40,7 @@ def visible_clean(data, truth) -> np.ndarray:
     return (data.markers - truth.markers_clean)[keep]
 
 
-# motion ----------------------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize("speed", [1.0, 3.0])
-def test_motion_stays_inside_the_limits_and_spans_them(model, speed):
-    _, truth = simulate(model, seconds=10.0, rate=200.0, speed=speed, seed=1)
-    assert np.all(truth.q >= model.lower) and np.all(truth.q <= model.upper)
-    for name in model.joint_names:
-        joint = model.pin_model.joints[model.pin_model.getJointId(name)]
-        if joint.nq == 1:
-            lo, hi = model.lower[joint.idx_q], model.upper[joint.idx_q]
-            values = truth.q[:, joint.idx_q]
-            assert values.max() - values.min() > 0.4 * (hi - lo), name  # covers the range of motion
-        else:  # continuous: unit (cos, sin)
-            assert_close(np.linalg.norm(truth.q[:, joint.idx_q : joint.idx_q + 2], axis=1), 1.0, atol=1e-12)
+# shapes and parameters --------------------------------------------------------------------------
 
 
 def test_shapes_and_names(model):
@@ -68,31 +52,6 @@ def test_shapes_and_names(model):
     assert data.labels == truth.labels == model.marker_names
     assert truth.joints == model.joint_names and truth.param_names == model.params.names
     assert data.rate == 100.0
-
-
-def test_velocity_and_acceleration_match_finite_differences(model):
-    rate = 2000.0
-    _, truth = simulate(model, seconds=2.0, rate=rate, noise=0.0, speed=1.5, seed=3)
-    dt = 1.0 / rate
-    steps = [pin.difference(model.pin_model, truth.q[k - 1], truth.q[k + 1]) for k in range(1, len(truth.q) - 1)]
-    fd_qd = np.array(steps) / (2 * dt)
-    assert np.abs(fd_qd - truth.qd[1:-1]).max() < QD_RTOL * np.abs(truth.qd).max()
-    fd_qdd = (truth.qd[2:] - truth.qd[:-2]) / (2 * dt)
-    assert np.abs(fd_qdd - truth.qdd[1:-1]).max() < QDD_RTOL * np.abs(truth.qdd).max()
-    assert np.abs(truth.qd).max() > 0.1  # it moves
-
-
-def test_floating_base_moves_near_its_prior():
-    model = load(CHAIN_FLOATING)
-    _, truth = simulate(model, seconds=5.0, rate=100.0)
-    prior = model.neutral()
-    offsets = truth.q[:, :3] - prior[:3]
-    assert 0.005 < np.abs(offsets).max() <= 0.03 + 1e-12  # a few cm
-    angles = [np.linalg.norm(pin.log3(pin.Quaternion(prior[3:7]).matrix().T @ pin.Quaternion(q[3:7]).matrix())) for q in truth.q]
-    assert 0.05 < max(angles) < 0.6
-    quat = truth.q[:, 3:7]
-    assert_close(np.linalg.norm(quat, axis=1), 1.0, atol=1e-12)
-    assert np.all(np.sum(quat[1:] * quat[:-1], axis=1) > 0)  # no sign flips
 
 
 def test_true_params_are_used_and_the_model_is_left_as_it_was():
@@ -222,7 +181,7 @@ def test_same_seed_same_recording_and_motion_independent_of_cameras(model):
     np.testing.assert_array_equal(ta.q, quiet.q)
 
 
-# source, truth files ---------------------------------------------------------------------------
+# the source ------------------------------------------------------------------------------------
 
 
 def test_simulated_source_yields_the_frames(model):
@@ -234,38 +193,6 @@ def test_simulated_source_yields_the_frames(model):
     assert t == pytest.approx(0.1) and frame.shape == (model.n_markers, 3)
     np.testing.assert_array_equal(frame, source.data.markers[10])
     assert isinstance(source.truth, Truth)
-
-
-def test_truth_round_trips(model, tmp_path):
-    _, truth = simulate(model, seconds=1.0, rate=100.0, occlusion=0.2, bursts=2.0, outliers=0.05, swaps=2.0)
-    path = tmp_path / "trial.truth.npz"
-    write_truth(path, truth)
-    with np.load(path) as npz:
-        assert set(TRUTH_KEYS) <= set(npz.files)
-        assert list(npz["joints"]) == list(model.joint_names)
-    back = read_truth(path)
-    arrays = ("time", "q", "qd", "qdd", "params", "markers_clean", "occluded", "outliers", "swapped", "swaps", "bursts", "burst_markers")
-    for name in arrays:
-        np.testing.assert_array_equal(getattr(back, name), getattr(truth, name), err_msg=name)
-    assert back.joints == truth.joints and back.param_names == truth.param_names and back.labels == truth.labels
-    assert back.settings == truth.settings and back.n_swaps == truth.n_swaps
-
-
-def test_read_truth_accepts_the_design_keys_alone_and_names_a_missing_one(tmp_path):
-    _, truth = simulate(load(CHAIN), seconds=0.2, rate=50.0)
-    minimal = {key: np.asarray(getattr(truth, key)) for key in TRUTH_KEYS}
-    np.savez(tmp_path / "min.npz", **minimal)
-    back = read_truth(tmp_path / "min.npz")
-    assert back.n_outliers == 0 and back.n_swaps == 0 and back.occluded.shape == truth.occluded.shape
-    del minimal["qd"]
-    np.savez(tmp_path / "bad.npz", **minimal)
-    with pytest.raises(MarkerDataError, match="qd"):
-        read_truth(tmp_path / "bad.npz")
-
-
-def test_truth_path_is_beside_the_markers():
-    assert truth_path("out/trial.c3d") == "out/trial.truth.npz"
-    assert truth_path("x.npz") == "x.truth.npz"
 
 
 # errors ----------------------------------------------------------------------------------------

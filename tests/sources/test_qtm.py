@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import asyncio
 import socket
 import sys
 import threading
-import xml.etree.ElementTree as ElementTree
 
 import numpy as np
 import pytest
@@ -16,12 +14,12 @@ from artic_est.errors import MarkerDataError
 from artic_est.sources import qtm
 from artic_est.sources.base import MarkerData
 from artic_est.sources.qtm import QtmSource
-from artic_est.sources.qtm_protocol import parse_qtm_url
-from artic_est.sources.qtm_server import QtmServer, serve_qtm
+from artic_est.sources.qtm_server import QtmServer
 from artic_est.sources.sim import simulate
 from artic_est.tracking.recording import filter_recording, filter_source, tracking_errors
 
 from conftest import INDEX_FINGER, assert_close
+from recordings import assert_equal_with_nan
 
 qtm_rt = pytest.importorskip("qtm_rt")  # the live extra
 
@@ -43,91 +41,10 @@ def as_sent(markers: np.ndarray) -> np.ndarray:
     return (markers * 1000.0).astype(np.float32).astype(np.float64) * 1e-3
 
 
-def assert_equal_with_nan(actual: np.ndarray, expected: np.ndarray) -> None:
-    assert actual.shape == expected.shape
-    assert np.array_equal(np.isnan(actual), np.isnan(expected))
-    assert_close(actual[~np.isnan(actual)], expected[~np.isnan(expected)], atol=0)
-
-
 def free_port() -> int:
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         return sock.getsockname()[1]
-
-
-# the simulated QTM, through qtm-rt's own client ------------------------------------------------
-
-
-def test_qtm_rt_client_reads_the_parameters_and_the_frames(recording) -> None:
-    data, _ = recording
-
-    async def session(port: int):
-        events: list = []
-        played_out = asyncio.Event()
-
-        def on_event(event) -> None:  # await_event() would miss an event that came before it was called
-            events.append(event)
-            played_out.set()
-
-        connection = await qtm_rt.connect("127.0.0.1", port, on_event=on_event, timeout=5)
-        assert connection is not None
-        xml = await connection.get_parameters(["3d"])
-        general = await connection.get_parameters(["general"])
-        packets: list = []
-        await connection.stream_frames(frames="allframes", components=["3d", "3dnolabels"], on_packet=packets.append)
-        await asyncio.wait_for(played_out.wait(), 10)
-        (event,) = events
-        state = await connection.get_state()
-        await connection.stream_frames_stop()
-        connection.disconnect()
-        return xml, general, packets, event, state
-
-    with QtmServer(data, realtime=False) as server:
-        xml, general, packets, event, state = asyncio.run(session(server.port))
-    root = ElementTree.fromstring(xml)
-    assert root.tag == "QTM_Parameters_Ver_1.25"
-    assert tuple(label.findtext("Name") for label in root.iterfind("The_3D/Label")) == data.labels
-    assert root.findtext("The_3D/Labels") == str(len(data.labels))
-    assert ElementTree.fromstring(general).findtext("General/Frequency") == "480"
-    assert event == state == qtm_rt.QRTEvent.EventRTfromFileStopped
-    assert [p.framenumber for p in packets] == list(range(1, len(data) + 1))
-    assert [p.timestamp for p in packets] == [round(t * 1e6) for t in data.times]
-    for k in (0, 7, len(data) - 1):
-        header, markers = packets[k].get_3d_markers()
-        assert header.marker_count == len(data.labels)
-        mm = (data.markers[k] * 1000).astype(np.float32).astype(np.float64)
-        assert_equal_with_nan(np.array([tuple(m) for m in markers]), mm)
-        header, points = packets[k].get_3d_markers_no_label()
-        seen = np.flatnonzero(~np.isnan(mm[:, 0]))
-        assert header.marker_count == len(seen) == len(points)
-        assert [p.id for p in points] == list(seen + 1)
-        assert_close(np.array([(p.x, p.y, p.z) for p in points]), mm[seen], atol=0)
-
-
-def test_qtm_rt_client_gets_the_protocol_errors(recording) -> None:
-    data, _ = recording
-
-    async def session(port: int):
-        refused = await qtm_rt.connect("127.0.0.1", port, version="1.99", timeout=5)
-        connection = await qtm_rt.connect("127.0.0.1", port, version="1.18", timeout=5)
-        xml = await connection.get_parameters(["all"])
-        frame = await connection.get_current_frame(components=["3dres"])
-        with pytest.raises(qtm_rt.QRTCommandException, match="not supported"):
-            await connection.stream_frames(components=["6d"])
-        with pytest.raises(qtm_rt.QRTCommandException, match="not supported"):
-            await connection.take_control("password")
-        connection.disconnect()
-        return refused, xml, frame
-
-    with QtmServer(data, realtime=False) as server:
-        refused, xml, frame = asyncio.run(session(server.port))
-    assert refused is None  # qtm-rt's answer to an error reply to "Version"
-    root = ElementTree.fromstring(xml)
-    assert root.tag == "QTM_Parameters_Ver_1.18" and root.find("General") is not None and root.find("The_3D") is not None
-    header, markers = frame.get_3d_markers_residual()
-    assert frame.framenumber == 1 and header.marker_count == len(data.labels)
-    seen = ~np.isnan(data.markers[0, :, 0])
-    assert np.array_equal(np.isnan([m.residual for m in markers]), ~seen)
 
 
 # QtmSource ------------------------------------------------------------------------------------
@@ -250,26 +167,6 @@ def test_close_mid_stream_stops_the_stream(finger: MarkerModel) -> None:
         assert len(server.streams) == 3 and not any(s.ended for s in server.streams)
 
 
-def test_serve_qtm_serves_one_client_to_the_end(finger: MarkerModel, recording) -> None:
-    data, _ = recording
-    urls: list[str] = []
-    listening = threading.Event()
-    result: dict = {}
-
-    def serve() -> None:
-        result["stream"] = serve_qtm("qtm://127.0.0.1:0", data, realtime=False,
-                                     on_listening=lambda url: (urls.append(url), listening.set()))  # fmt: skip
-
-    server = threading.Thread(target=serve)
-    server.start()
-    assert listening.wait(10)
-    with QtmSource(urls[0], finger.marker_names, timeout=5) as source:
-        received = sum(1 for _ in source)
-    server.join(timeout=10)
-    assert not server.is_alive()
-    assert received == len(data) and result["stream"].ended and result["stream"].sent == len(data)
-
-
 # errors ---------------------------------------------------------------------------------------
 
 
@@ -305,21 +202,3 @@ def test_missing_qtm_rt_is_one_line(monkeypatch) -> None:
     with pytest.raises(MarkerDataError) as error:
         QtmSource("qtm://127.0.0.1", ["m1"])
     assert str(error.value) == "--source qtm://127.0.0.1:22223: needs the qtm-rt package; pip install 'artic-est[live]'"
-
-
-@pytest.mark.parametrize(
-    ("url", "address"),
-    [("qtm://127.0.0.1", ("127.0.0.1", 22223)), ("qtm://qtm-pc:22224", ("qtm-pc", 22224)), ("qtm://[::1]", ("::1", 22223)),
-     ("qtm://[::1]:0", ("::1", 0))],  # fmt: skip
-)
-def test_good_urls(url: str, address: tuple[str, int]) -> None:
-    assert parse_qtm_url(url) == address
-
-
-@pytest.mark.parametrize(
-    "url", ["127.0.0.1", "qtm://", "qtm://:22223", "qtm://127.0.0.1:", "qtm://127.0.0.1:99999", "qtm://::1", "udp://127.0.0.1:1",
-            "qtm://host/path", "qtm://[::1]x"]  # fmt: skip
-)
-def test_bad_urls_are_one_line_errors(url: str) -> None:
-    with pytest.raises(MarkerDataError, match=r"--stream: .* is not a QTM address; write qtm://HOST\[:PORT\] \(port 22223 by default\)"):
-        parse_qtm_url(url, "--stream")

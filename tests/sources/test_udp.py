@@ -1,4 +1,4 @@
-"""Live UDP: datagram layouts, counting of lost / late / duplicate / malformed, tracking over loopback."""
+"""Live UDP (sources/udp.py): datagram layouts, counting of lost / late / duplicate / malformed, tracking over loopback."""
 
 from __future__ import annotations
 
@@ -15,9 +15,8 @@ import numpy as np
 import pytest
 
 from artic_est.body.model import MarkerModel
-from artic_est.cli import main
 from artic_est.errors import MarkerDataError
-from artic_est.publish.udp import UdpPublisher, decode_estimate
+from artic_est.publish.udp import decode_estimate
 from artic_est.sources.sim import simulate
 from artic_est.sources.udp import MalformedDatagram, UdpSource, decode_frame, encode_frame, parse_udp_url
 from artic_est.sources.udp_sender import stream_markers
@@ -151,28 +150,6 @@ def test_loopback_tracking_with_loss_and_garbage(finger: MarkerModel) -> None:
     assert np.all(rmse < 1.5 * offline_rmse + np.radians(0.5)), np.degrees([rmse, offline_rmse])
 
 
-@pytest.mark.timeout(20)
-def test_publisher_sends_the_documented_layout(finger: MarkerModel) -> None:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as receiver:
-        receiver.bind(("127.0.0.1", 0))
-        receiver.settimeout(5)
-        port = receiver.getsockname()[1]
-        ekf = JerkEKF(finger)
-        q = finger.neutral()
-        estimate = ekf.step(0.25, finger.positions(q))
-        with UdpPublisher(f"udp://127.0.0.1:{port}", finger.nq, finger.nv) as publisher:
-            publisher.send(estimate)
-            publisher.send(estimate)
-        first, second = decode_estimate(receiver.recv(65536)), decode_estimate(receiver.recv(65536))
-    assert (first.seq, second.seq) == (0, 1)
-    assert first.time == 0.25 and first.markers_used == int(estimate.used.sum()) == finger.n_markers
-    assert_close(first.q, estimate.q, atol=0)
-    assert_close(first.q_std, estimate.q_std, atol=0)
-    assert first.nis == estimate.nis
-    with pytest.raises(MalformedDatagram):
-        decode_estimate(encode_frame(0, 0.0, np.zeros((3, 3))))
-
-
 @pytest.mark.parametrize("url", ["127.0.0.1:9870", "udp://127.0.0.1", "udp://:9870", "udp://127.0.0.1:99999", "tcp://127.0.0.1:1"])
 def test_bad_urls_are_one_line_errors(url: str) -> None:
     with pytest.raises(MarkerDataError, match="udp://HOST:PORT"):
@@ -227,24 +204,6 @@ def test_sigterm_ends_live_tracking_with_a_complete_file(tmp_path, finger: Marke
     assert len(lines) == 1 + received
     assert all(len(line.split(",")) == len(lines[0].split(",")) for line in lines)
     assert not list(tmp_path.glob(".*.tmp*"))
-
-
-@pytest.mark.timeout(60)
-def test_simulate_stream_command_sends_paced_frames(finger: MarkerModel, capsys) -> None:
-    source = UdpSource("udp://127.0.0.1:0", finger.marker_names, timeout=1.0, seconds=30)
-    received = []
-    listener = threading.Thread(target=lambda: received.extend(t for t, _ in source))
-    with source:
-        listener.start()
-        code = main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.5", "--stream", source.url,
-                     "--loss", "0.1", "--garbage", "0.1", "--format", "json"])  # fmt: skip
-        listener.join(timeout=20)
-    assert code == 0
-    printed = capsys.readouterr().out
-    assert f"to {source.url} (json)" in printed
-    assert source.counts.received == len(received) > 0
-    assert source.counts.malformed > 0 and source.counts.lost > 0
-    assert np.all(np.diff(received) > 0)
 
 
 @pytest.mark.timeout(60)

@@ -1,4 +1,8 @@
-"""Live LSL on loopback (the real pylsl / liblsl): channel mapping by the MoCap XML, clocks, publishing, tracking.
+"""Live LSL on loopback (the real pylsl / liblsl): LslSource (sources/lsl.py) mapping by the MoCap XML, clocks, counts;
+stream_lsl (sources/lsl_sender.py) and LslPublisher (publish/lsl.py) on the wire; tracking, in process and from the CLI.
+
+The only test module that loads pylsl (test_lsl_channels, test_lsl_sender and test_publish_lsl test what needs no
+stream): liblsl reads its config once per process, so a second module could not set LSLAPICFG before it.
 
 Discovery stays on this machine: the module fixture points LSLAPICFG at a config of machine scope
 before pylsl is first used, and passes it to the sender's process. Every stream has a fresh name,
@@ -28,13 +32,13 @@ from artic_est.errors import MarkerDataError
 from artic_est.files.angles import angle_columns
 from artic_est.publish.lsl import LslPublisher, estimate_channel_names
 from artic_est.sources.lsl import LslSource, parse_lsl_url
-from artic_est.sources.lsl_channels import channel_layout
 from artic_est.sources.lsl_sender import stream_lsl
 from artic_est.sources.sim import simulate
 from artic_est.tracking.ekf import JerkEKF
 from artic_est.tracking.recording import Track, filter_recording, filter_source, tracking_errors
 
 from conftest import CHAIN_FLOATING, IN_CI, INDEX_FINGER, ROOT, assert_close
+from recordings import mocap_channels
 
 if importlib.util.find_spec("pylsl") is None:  # find_spec does not import it: liblsl must not read its config yet
     if IN_CI:
@@ -97,19 +101,6 @@ def mocap_outlet(
     return pylsl.StreamOutlet(info)
 
 
-def mocap_channels(markers: list[str], unit: str | None = "millimeters", marker_tag: bool = True) -> list[dict[str, str]]:
-    channels = []
-    for marker in markers:
-        for axis in "XYZ":
-            fields = {"label": f"{marker}_{axis}"}
-            if marker_tag:
-                fields.update(marker=marker, type=f"Position{axis}")
-            if unit is not None:
-                fields["unit"] = unit
-            channels.append(fields)
-    return channels
-
-
 def receive(source: LslSource, n: int) -> tuple[np.ndarray, list[np.ndarray]]:
     """The first n (time, frame) of a source, then close it."""
     with source:
@@ -118,7 +109,7 @@ def receive(source: LslSource, n: int) -> tuple[np.ndarray, list[np.ndarray]]:
     return np.array([t for t, _ in rows]), [frame for _, frame in rows]
 
 
-# URLs and XML, no stream -----------------------------------------------------------------------
+# URLs, no stream ---------------------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("url", ["lsl://name=Qualisys", "lsl://type=MoCap", "lsl://name=a=b"])
@@ -133,47 +124,6 @@ def test_lsl_urls(url: str) -> None:
 def test_bad_lsl_urls_are_one_line_errors(url: str) -> None:
     with pytest.raises(MarkerDataError, match=r"^--publish: .*lsl://name=NAME or lsl://type=TYPE") as error:
         parse_lsl_url(url, "--publish")
-    assert "\n" not in str(error.value)
-
-
-def _xml(channels: list[dict[str, str]]) -> str:
-    body = "".join("<channel>" + "".join(f"<{k}>{v}</{k}>" for k, v in c.items()) + "</channel>" for c in channels)
-    return f"<info><desc><channels>{body}</channels></desc></info>"
-
-
-def test_channel_layout_reads_the_mocap_convention() -> None:
-    channels = [
-        *mocap_channels(["a"], unit="mm"),
-        {"label": "body_X", "object": "body", "type": "PositionX", "unit": "meters"},  # a rigid body: ignored
-        {"label": "body_P", "object": "body", "type": "OrientationP", "unit": "degrees"},
-        {"label": "b_conf", "marker": "b", "type": "Confidence"},
-        *mocap_channels(["b"], unit="Centimetres"),
-        {"label": "a_speed", "marker": "a", "type": "VelocityX", "unit": "mm/s"},  # not a position: its unit is not read
-        *mocap_channels(["c"], unit=None, marker_tag=False),  # label fallback, default metres
-    ]
-    layout = channel_layout(_xml(channels), len(channels) + 2)
-    assert layout is not None and layout.described_by == "marker"
-    assert layout.markers == ("a", "b", "c")
-    assert layout.channels.tolist() == [[0, 1, 2], [6, 7, 8], [10, 11, 12]]
-    assert_close(layout.scale, [[1e-3] * 3, [1e-2] * 3, [1.0] * 3], atol=0)
-    assert layout.confidence.tolist() == [-1, 5, -1]
-    labels_only = channel_layout(_xml(mocap_channels(["m1", "M2"], unit=None, marker_tag=False)), 6)
-    assert labels_only is not None and labels_only.described_by == "label" and labels_only.markers == ("m1", "M2")
-    assert channel_layout(_xml([{"label": f"ch{i}"} for i in range(6)]), 6) is None
-    assert channel_layout("<info><desc/></info>", 6) is None
-
-
-@pytest.mark.parametrize(
-    ("channels", "message"),
-    [
-        (mocap_channels(["a"], unit="inches"), "unit 'inches' is not a length unit"),
-        (mocap_channels(["a"]) + mocap_channels(["a"])[:1], "channels 0 and 3 both hold X of marker 'a'"),
-        (mocap_channels(["a", "b"]), "describes 6 channels but it has 5"),
-    ],
-)
-def test_channel_layout_errors_name_the_channel(channels, message: str) -> None:
-    with pytest.raises(MarkerDataError, match=message) as error:
-        channel_layout(_xml(channels), 5 if "describes" in message else len(channels))
     assert "\n" not in str(error.value)
 
 
@@ -468,11 +418,6 @@ def test_publisher_sends_the_angle_csv_columns_at_the_frame_time(pylsl, path) ->
     assert_close(values, [float(v[0]) for v in columns.values()], atol=0)
     if model.floating:
         assert units["base_x"] == "m" and units["base_rx_std"] == "rad"
-
-
-def test_publisher_url_needs_a_name(finger: MarkerModel) -> None:
-    with pytest.raises(MarkerDataError, match="write lsl://name=NAME"):
-        LslPublisher("lsl://type=Angles", finger)
 
 
 @pytest.mark.timeout(60)
