@@ -1,9 +1,8 @@
-"""NatNet: the simulated Motive speaks the protocol `natnet`'s own client reads; NatNetSource maps, counts and tracks."""
+"""NatNetSource (sources/natnet.py) from the simulated Motive: maps, counts, tracks, and ends cleanly."""
 
 from __future__ import annotations
 
 import socket
-import struct
 import sys
 import threading
 import time
@@ -15,19 +14,7 @@ from artic_est.body.model import MarkerModel
 from artic_est.errors import MarkerDataError
 from artic_est.sources.base import MarkerData
 from artic_est.sources.natnet import NatNetSource
-from artic_est.sources.natnet_markers import MarkerMap, frame_points
-from artic_est.sources.natnet_protocol import (
-    LABELLED,
-    NAT_CONNECT,
-    NAT_REQUEST,
-    NAT_RESPONSE,
-    NAT_SERVERINFO,
-    NAT_UNRECOGNIZED_REQUEST,
-    encode_frame,
-    encode_model_definitions,
-    parse_natnet_url,
-)
-from artic_est.sources.natnet_server import NatNetServer, serve_natnet
+from artic_est.sources.natnet_server import NatNetServer
 from artic_est.sources.sim import simulate
 from artic_est.tracking.recording import filter_recording, filter_source, tracking_errors
 
@@ -58,44 +45,6 @@ def _receive(server: NatNetServer, labels, **options) -> tuple[NatNetSource, np.
         frames = list(source)
     assert frames, source.counts.summary()
     return source, np.array([t for t, _ in frames]), np.array([m for _, m in frames])
-
-
-@needs_natnet
-@pytest.mark.parametrize("version", [(4, 1), (3, 1)], ids=["natnet4.1", "natnet3.1"])
-@pytest.mark.timeout(30)
-def test_natnets_own_client_reads_the_simulated_motive(finger: MarkerModel, version: tuple[int, int]) -> None:
-    """The plain natnet API, unicast: server info, model definitions and every frame with the recording's values."""
-    data, _ = simulate(finger, seconds=0.25, rate=480, occlusion=0.1, seed=1)
-    frames, descriptions = [], []
-    with NatNetServer(data, natnet_version=version, set_name="Finger") as server:
-        client = natnet.NatNetClient(server_ip_address="127.0.0.1", local_ip_address="127.0.0.1", command_port=server.command_port,
-                                     data_port=server.data_port, use_multicast=False)  # fmt: skip
-        client.on_data_frame_received_event.handlers.append(frames.append)
-        client.on_data_description_received_event.handlers.append(descriptions.append)
-        with client:
-            info = client.server_info
-            client.request_modeldef()
-            client.run_async()
-            assert server.wait(10)
-            deadline = time.monotonic() + 5
-            while (len(frames) < len(data) or not descriptions) and time.monotonic() < deadline:
-                time.sleep(0.02)
-    assert info.application_name == "artic-est simulated Motive"
-    assert info.nat_net_protocol_version == natnet.Version(*version, 0, 0)
-    (marker_set,) = descriptions[0].marker_sets
-    assert marker_set.name == "Finger" and marker_set.marker_names == tuple(f"Finger:{label}" for label in data.labels)
-    assert [f.prefix.frame_number for f in frames] == list(range(len(data)))
-    for k, frame in enumerate(frames):
-        assert frame.suffix.timestamp == data.times[k]
-        visible = ~np.isnan(data.markers[k]).any(axis=1)
-        (streamed,) = frame.marker_sets
-        assert streamed.model_name == "Finger"
-        assert_close(np.array(streamed.marker_pos_list)[visible], _f32(data.markers[k][visible]), atol=0)
-        labelled = frame.labeled_markers
-        assert [(m.model_id, m.marker_id) for m in labelled] == [(1, j + 1) for j in range(len(data.labels))]
-        assert [m.occluded for m in labelled] == list(~visible)
-        assert all(m.has_model and m.residual >= 0 for m in labelled)
-        assert_close(np.array([m.pos for m in labelled])[visible], _f32(data.markers[k][visible]), atol=0)
 
 
 @needs_natnet
@@ -137,34 +86,6 @@ def test_occluded_markers_are_nan(finger: MarkerModel, marker_sets: bool) -> Non
     hidden = np.isnan(data.markers)
     assert hidden.any() and np.array_equal(np.isnan(markers), hidden)
     assert_close(markers[~hidden], _f32(data.markers[~hidden]), atol=0)
-
-
-def _parsed(packet: bytes, kind, version=(4, 1)):
-    """A packet of ours read by natnet's own parser."""
-    return kind.read_from_buffer(natnet.PacketBuffer(packet[4:]), natnet.Version(*version))
-
-
-@needs_natnet
-def test_marker_names_match_with_or_without_their_set_prefix_and_flags_win() -> None:
-    """'Hand:a', 'Hand_b' and 'c' all match; an occluded flag makes NaN even at a real position; 0, 0, 0 is missing."""
-    definitions = _parsed(encode_model_definitions({"Hand": ["Hand:a", "Hand_b", "c", "d"]}), natnet.DataDescriptions)
-    marker_map = MarkerMap.build(definitions, ["c", "b", "a", "d"])
-    assert marker_map.missing == () and marker_map.extra == ()
-    positions = np.array([[1.0, 2, 3], [4, 5, 6], [7, 8, 9], [0, 0, 0]])
-    labelled = np.zeros(2, dtype=LABELLED)
-    labelled["id"] = [(1 << 16) | 2, (1 << 16) | 1]  # b occluded (model-filled at its position), a visible
-    labelled["pos"] = positions[[1, 0]]
-    labelled["flags"] = [0x01 | 0x04 | 0x08, 0x02 | 0x08]
-    frame = _parsed(encode_frame(5, 0.5, {"Hand": positions}, labelled, np.array([[0.5, 0.5, 0.5]])), natnet.DataFrame)
-    markers = marker_map.markers(frame)
-    assert_close(markers[[0, 2]], positions[[2, 0]], atol=0)
-    assert np.isnan(markers[[1, 3]]).all()
-    points = frame_points(frame)  # labels ignored: visible labelled markers, then the legacy unlabelled ones
-    assert_close(points, [[1.0, 2, 3], [0.5, 0.5, 0.5]], atol=0)
-    with pytest.raises(MarkerDataError, match="no marker label in common"):
-        MarkerMap.build(definitions, ["x", "y"])
-    with pytest.raises(MarkerDataError, match="describes no marker set"):
-        MarkerMap.build(_parsed(encode_model_definitions({}), natnet.DataDescriptions), ["a"])
 
 
 @needs_natnet
@@ -268,71 +189,6 @@ def test_stop_and_close_end_the_stream_cleanly(finger: MarkerModel) -> None:
         assert list(source) == []  # closed: ends at once
         source.close()  # idempotent
     assert threading.active_count() == before
-
-
-@needs_natnet
-@pytest.mark.timeout(30)
-def test_serve_natnet_serves_one_pass_and_stops_on_request(finger: MarkerModel) -> None:
-    data, _ = simulate(finger, seconds=0.25, rate=480, seed=8)
-    servers: list[NatNetServer] = []
-    result: dict = {}
-    thread = threading.Thread(target=lambda: result.update(counts=serve_natnet("natnet://127.0.0.1:0?data=0", data, ready=servers.append)))
-    thread.start()
-    deadline = time.monotonic() + 10
-    while not servers and time.monotonic() < deadline:
-        time.sleep(0.01)
-    with NatNetSource(servers[0].url, finger.marker_names, timeout=TIMEOUT_S) as source:
-        received = sum(1 for _ in source)
-    thread.join(10)
-    assert not thread.is_alive()
-    counts = result["counts"]
-    assert (counts.frames, counts.sent, counts.passes, counts.clients) == (len(data), len(data), 1, 1) and received == len(data)
-    stop = threading.Event()
-    stop.set()  # no client ever comes: stop ends serving
-    assert serve_natnet("natnet://127.0.0.1:0?data=0", data, stop=stop).passes == 0
-
-
-@pytest.mark.timeout(30)
-def test_the_command_port_answers_like_motive(finger: MarkerModel) -> None:
-    """Raw packets: server info (279 bytes, the data port), FrameRate, an unrecognized request."""
-    data, _ = simulate(finger, seconds=0.25, rate=480, seed=9)
-    with NatNetServer(data) as server, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client:
-        client.bind(("127.0.0.1", 0))
-        client.settimeout(5)
-        address = ("127.0.0.1", server.command_port)
-        client.sendto(struct.pack("<HH", NAT_CONNECT, 5) + b"Ping\0", address)
-        info = client.recv(65536)
-        assert struct.unpack_from("<HH", info) == (NAT_SERVERINFO, 279) and len(info) == 4 + 279
-        assert struct.unpack_from("<BBBBBBBBQHB", info, 4 + 256) == (3, 1, 0, 0, 4, 1, 0, 0, 10**9, server.data_port, 0)
-        deadline = time.monotonic() + 5
-        while not server.clients and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert server.clients == [client.getsockname()]
-        client.sendto(struct.pack("<HH", NAT_REQUEST, 10) + b"FrameRate\0", address)
-        response = b""
-        while response[:2] != NAT_RESPONSE.to_bytes(2, "little"):  # frames stream to us meanwhile
-            response = client.recv(65536)
-        assert struct.unpack("<HHf", response) == (NAT_RESPONSE, 4, 480.0)
-        client.sendto(struct.pack("<HH", 77, 0), address)
-        while response[:2] != NAT_UNRECOGNIZED_REQUEST.to_bytes(2, "little"):
-            response = client.recv(65536)
-
-
-@pytest.mark.parametrize(
-    "url",
-    ["127.0.0.1", "natnet://", "natnet://127.0.0.1:99999", "natnet://127.0.0.1:port", "natnet://127.0.0.1?rate=1",
-     "natnet://127.0.0.1?data=x", "natnet://[::1]", "udp://127.0.0.1:1510"],
-)  # fmt: skip
-def test_bad_urls_are_one_line_errors(url: str) -> None:
-    with pytest.raises(MarkerDataError, match=r"^--source: .* is not a NatNet address.*; write natnet://HOST\[:COMMAND_PORT\]"):
-        parse_natnet_url(url)
-
-
-def test_url_defaults_and_options() -> None:
-    assert parse_natnet_url("natnet://127.0.0.1") == ("127.0.0.1", 1510, 1511)
-    assert parse_natnet_url("natnet://motive.local:1610?data=1611").url == "natnet://motive.local:1610?data=1611"
-    with pytest.raises(MarkerDataError, match="^--stream: "):
-        parse_natnet_url("natnet://", "--stream")
 
 
 def test_a_missing_natnet_package_is_a_one_line_error(monkeypatch) -> None:
