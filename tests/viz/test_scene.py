@@ -1,41 +1,26 @@
-"""MeshCat: a real server, the scene checked through its websocket (what a browser receives), a real browser.
-
-The websocket client is tornado's (MeshCat's server runs on tornado): on connecting, the server sends
-the whole scene tree as msgpack messages, then every later command.
-"""
+"""The MeshCat scene (viz/scene.py) on a real server, checked through its websocket (what a browser receives, see
+meshcat_client.py), and in a real browser."""
 
 from __future__ import annotations
 
-import asyncio
 import os
 import shutil
-import socket
 import subprocess
 from pathlib import Path
 
 import numpy as np
 import pytest
-import umsgpack
 
 from artic_est.body.model import MarkerModel
-from artic_est.cli import main
-from artic_est.errors import ArticError
-from artic_est.sources.sim import simulate
-from artic_est.tracking.recording import filter_recording
 from artic_est.viz import (
     COLORS,
-    DISPLAY_HZ,
     SIGMA_SCALE,
-    LiveView,
-    MeshcatServer,
     Scene,
-    ellipsoid_transform,
     fingertip_marker,
-    probe_server,
-    sweep_configurations,
 )
 
-from conftest import CHAIN, IN_CI, INDEX_FINGER, assert_close
+from conftest import IN_CI, INDEX_FINGER, assert_close
+from meshcat_client import latest, port_closed, scene_messages
 
 CHROMIUM = "/usr/bin/chromium"
 
@@ -43,46 +28,6 @@ CHROMIUM = "/usr/bin/chromium"
 @pytest.fixture(scope="module")
 def finger() -> MarkerModel:
     return MarkerModel.from_yaml(INDEX_FINGER)
-
-
-def scene_messages(web_url: str, idle_s: float = 1.0) -> list[dict]:
-    """Every message a browser connecting to the server now receives, until idle_s passes without one."""
-    import tornado.websocket
-
-    async def collect() -> list[dict]:
-        connection = await tornado.websocket.websocket_connect(web_url.replace("http://", "ws://").replace("/static/", "/"))
-        messages = []
-        try:
-            while True:
-                message = await asyncio.wait_for(connection.read_message(), idle_s)
-                if message is None:
-                    break
-                messages.append(umsgpack.unpackb(message))
-        except asyncio.TimeoutError:  # noqa: UP041 - not yet the builtin TimeoutError on Python 3.10 (requires-python >= 3.10)
-            pass
-        finally:
-            connection.close()
-        return messages
-
-    return asyncio.run(collect())
-
-
-def latest(messages: list[dict]) -> tuple[dict[str, dict], dict[str, np.ndarray]]:
-    """The objects and the latest transform (4, 4) by path."""
-    objects, transforms = {}, {}
-    for message in messages:
-        if message["type"] == "set_object":
-            objects[message["path"]] = message["object"]
-        elif message["type"] == "set_transform":
-            transforms[message["path"]] = np.array(message["matrix"]).reshape(4, 4).T  # column-major
-    return objects, transforms
-
-
-def port_closed(url: str) -> bool:
-    host, port = url.split("//")[1].split("/")[0].split(":")
-    with socket.socket() as sock:
-        sock.settimeout(1.0)
-        return sock.connect_ex((host, int(port))) != 0
 
 
 def visible(transform: np.ndarray) -> bool:
@@ -139,75 +84,6 @@ def test_scene_draws_the_finger_on_a_real_server(finger: MarkerModel) -> None:
 
 
 @pytest.mark.meshcat
-@pytest.mark.timeout(90)
-def test_live_view_draws_from_its_own_process_while_the_filter_runs(finger: MarkerModel) -> None:
-    data, _ = simulate(finger, seconds=2.0, occlusion=0.1, seed=1)
-    with MeshcatServer() as server:
-        view = LiveView(finger, server=server)
-        track, _ = filter_recording(finger, data, on_estimate=view.publish)
-        view.close()  # shows the last estimate, then stops the display process
-        assert not view._process.is_alive() and server.process.poll() is None  # the server is the caller's
-        objects, transforms = latest(scene_messages(server.web_url))
-        assert view.frames_drawn >= 1
-    assert port_closed(server.web_url)
-    assert "/meshcat/artic_est/uncertainty/m7" in objects
-    last = finger.positions(track.q[-1])  # the final estimate is what the scene shows
-    assert_close(transforms["/meshcat/artic_est/markers/m7/estimated"][:3, 3], last[6], atol=1e-12)
-    with LiveView(finger) as own:  # a view that started its server ends it
-        url = own.url
-    assert port_closed(url) and not own._process.is_alive()
-
-
-@pytest.mark.meshcat
-@pytest.mark.timeout(60)
-def test_joining_a_running_server_leaves_it_running(finger: MarkerModel) -> None:
-    with MeshcatServer() as server:
-        assert probe_server(server.zmq_url) == server.web_url
-        with Scene(finger, zmq_url=server.zmq_url) as scene:
-            assert scene.url == server.web_url
-        assert server.process.poll() is None  # the scene did not own it
-        assert "/meshcat/artic_est/markers/m1/estimated" in latest(scene_messages(server.web_url))[1]
-    assert server.process is None or server.process.poll() is not None
-
-
-def test_probing_a_dead_address_is_a_one_line_error() -> None:
-    with socket.socket() as sock:
-        sock.bind(("127.0.0.1", 0))
-        port = sock.getsockname()[1]  # nobody listens there once closed
-    with pytest.raises(ArticError, match="no MeshCat server answers"):
-        probe_server(f"tcp://127.0.0.1:{port}", timeout_s=0.3)
-
-
-@pytest.mark.meshcat
-@pytest.mark.timeout(60)
-def test_preview_command_sweeps_and_kills_its_server(capsys) -> None:
-    assert main(["preview", "--config", str(INDEX_FINGER), "--sweep-s", "0.1"]) == 0
-    out = capsys.readouterr().out
-    url = next(line.split()[1] for line in out.splitlines() if line.startswith("MeshCat: "))
-    assert "joints: mcp_abd, mcp_flex, pip_flex, dip_flex" in out and "markers: m1, m2" in out
-    poses = len(list(sweep_configurations(MarkerModel.from_yaml(INDEX_FINGER), 0.1)))
-    assert poses >= 4 * round(0.1 * DISPLAY_HZ) and f"swept 4 joints in {poses + 1} frames" in out
-    assert port_closed(url)
-
-
-@pytest.mark.meshcat
-@pytest.mark.timeout(120)
-def test_track_viz_and_replay_from_the_command_line(tmp_path: Path, capsys) -> None:
-    markers = tmp_path / "trial.npz"
-    assert main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.5", "--out", str(markers)]) == 0
-    code = main(["track", "--config", str(INDEX_FINGER), "--markers", str(markers), "--out", str(tmp_path / "a.csv"),
-                 "--viz", "--replay"])  # fmt: skip
-    assert code == 0
-    out = capsys.readouterr().out
-    live, replay = (
-        [line.split()[-1] for line in out.splitlines() if line.startswith(f"MeshCat ({kind}): ")] for kind in ("live", "replay")
-    )
-    assert len(live) == 1 and live == replay  # one server for both
-    assert "replayed 0.50 s in" in out
-    assert port_closed(live[0])
-
-
-@pytest.mark.meshcat
 @pytest.mark.timeout(60)
 def test_urdf_visuals_are_drawn_instead_of_capsules(tmp_path: Path) -> None:
     urdf = tmp_path / "boxes.urdf"
@@ -233,28 +109,6 @@ def test_urdf_visuals_are_drawn_instead_of_capsules(tmp_path: Path) -> None:
     assert any(p.startswith("/meshcat/artic_est/body/visuals/arm") for p in paths)
     assert any(p.startswith("/meshcat/artic_est/body/visuals/tip") for p in paths)
     assert not any("/bone" in p for p in paths)
-
-
-def test_sweep_stays_inside_the_limits_and_reaches_them() -> None:
-    model = MarkerModel.from_yaml(CHAIN)
-    poses = list(sweep_configurations(model, seconds_per_joint=0.5))
-    assert {name for name, _ in poses} == set(model.joint_names)
-    q = np.array([q for _, q in poses])
-    bounded = np.isfinite(model.lower)
-    assert np.all(q[:, bounded] >= model.lower[bounded] - 1e-12) and np.all(q[:, bounded] <= model.upper[bounded] + 1e-12)
-    for name in model.joint_names:
-        joint = model.pin_model.joints[model.pin_model.getJointId(name)]
-        i = joint.idx_q
-        if joint.nq == 1 and np.isfinite(model.lower[i]):
-            moving = q[[n == name for n, _ in poses], i]
-            assert_close([moving.min(), moving.max()], [model.lower[i], model.upper[i]], atol=1e-12)
-
-
-def test_ellipsoid_semi_axes_are_two_sigma() -> None:
-    cov = np.diag([1e-6, 4e-6, 9e-6])
-    transform = ellipsoid_transform(np.array([1.0, 2.0, 3.0]), cov)
-    assert_close(sorted(np.linalg.norm(transform[:3, :3], axis=0)), [2e-3, 4e-3, 6e-3], atol=1e-12)
-    assert np.linalg.det(transform[:3, :3]) > 0
 
 
 # the real browser -----------------------------------------------------------------------------
