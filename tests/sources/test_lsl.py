@@ -61,7 +61,7 @@ FLOAT32_M = 1e-7  # a float32 coordinate of a hand-sized scene in mm or m, in [m
 def lsl_env(tmp_path_factory) -> Iterator[dict[str, str]]:
     """LSLAPICFG of machine scope, set before liblsl reads its config; the environment for a sender's process."""
     if "pylsl" in sys.modules and os.environ.get("LSLAPICFG", "") == "":
-        pytest.fail("pylsl was imported before tests/test_lsl.py set LSLAPICFG: its discovery would leave this machine")
+        pytest.fail("pylsl was imported before tests/sources/test_lsl.py set LSLAPICFG: its discovery would leave this machine")
     path = tmp_path_factory.mktemp("lsl") / "lsl_api.cfg"
     path.write_text(LSL_API_CFG)
     with pytest.MonkeyPatch.context() as patch:
