@@ -1,4 +1,5 @@
-"""Live QTM: the simulated QTM speaks the RT protocol to qtm-rt's own client; QtmSource over loopback."""
+"""QtmSource (sources/qtm.py) over loopback from the simulated QTM: every frame in model order, gaps, garbled frames,
+tracking, unlabelled points, and each failure in one line."""
 
 from __future__ import annotations
 
