@@ -1,6 +1,6 @@
 """`artic-est track --source` from a simulated QTM and Motive, unlabelled points, and the live flags refused up front.
 
-LSL's command-line test is in test_lsl.py, whose fixture keeps liblsl's discovery on this machine.
+LSL's command-line test is in sources/test_lsl.py, whose fixture keeps liblsl's discovery on this machine.
 """
 
 from __future__ import annotations

@@ -2,8 +2,9 @@
 
 A kernel calling one of another module imports it at module level, so numba compiles the call
 into the caller. numba's cache checks only the caller's own file: after editing `update`'s
-`_innovation3` / `_mahalanobis3` (called by `assignment`) or `prediction.jerk_transition` (called
-by `smoother`), delete `artic_est/kernels/__pycache__` so the callers are compiled again.
+`_innovation3` / `_mahalanobis3` (called by `assignment` and `consider`), `update._hand_out` or
+`prediction.scale_coordinate` (called by `consider`), or `prediction.jerk_transition` (called by
+`smoother`), delete `artic_est/kernels/__pycache__` so the callers are compiled again.
 """
 
 from __future__ import annotations
