@@ -56,6 +56,20 @@ def test_recording_with_truth_smoothed_in_degrees_at_the_prediction_rate(tmp_pat
     assert np.sqrt(np.mean((flexion - true)[500:] ** 2)) < 2.0
 
 
+def test_output_hz_alone_is_the_configs_prediction_rate(tmp_path):
+    config = tmp_path / "finger.yaml"
+    text = INDEX_FINGER.read_text()
+    assert "predict_hz: 1000" in text
+    config.write_text(text.replace("predict_hz: 1000", "predict_hz: 250").replace("urdf: ", f"urdf: {INDEX_FINGER.parent}/"))
+    data, _ = simulate(MarkerModel.from_yaml(INDEX_FINGER), seconds=1.0, rate=480.0, seed=2)
+    markers = tmp_path / "trial.csv"
+    write_markers(markers, data)
+    out = tmp_path / "angles.csv"
+    assert main(["track", "--config", str(config), "--markers", str(markers), "--out", str(out), "--no-tune", "--output-hz"]) == 0
+    times = np.array([float(r["time"]) for r in _rows(out)])
+    assert len(times) > 200 and np.allclose(np.diff(times), 1 / 250, atol=1e-9)
+
+
 def test_floating_base_columns_and_npz(tmp_path):
     model = MarkerModel.from_yaml(CHAIN_FLOATING)
     data, _ = simulate(model, seconds=1.0, rate=200.0, seed=1)

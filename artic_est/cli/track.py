@@ -25,6 +25,8 @@ from .common import (
     read_recording,
 )
 
+CONFIG_RATE = object()  # `--output-hz` given without a value: the config's rates.predict_hz
+
 if TYPE_CHECKING:  # the heavy modules load in the commands that use them: --help stays fast
     import numpy as np
 
@@ -48,7 +50,8 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
          "with --smooth), and beside it <stem>.filled.npz: filled (T, M) True where predicted, std (T, M, 3) [m] of the prediction")
     flag("--smooth", action="store_true", help="write the RTS-smoothed estimates (offline)")
     flag("--degrees", action="store_true", help="angles and their stds in degrees (default rad)")
-    flag("--output-hz", type=float, metavar="HZ", help="one row per 1/HZ s (default: one row per marker frame)")
+    flag("--output-hz", type=float, nargs="?", const=CONFIG_RATE, metavar="HZ",
+         help="one row per 1/HZ s; --output-hz alone: the config's rates.predict_hz (default: one row per marker frame)")
     flag("--no-tune", action="store_true", help="keep the config's jerk_psd (default: scale it to the recording by "
          "maximum likelihood over its first 20 s)")
     flag("--refine", action="store_true",
@@ -97,9 +100,11 @@ def run_track(args: argparse.Namespace) -> int:
         from ..plots import check_figure_path
 
         check_figure_path(args.plot)
-    if args.output_hz is not None and not args.output_hz > 0:
+    if args.output_hz not in (None, CONFIG_RATE) and not args.output_hz > 0:
         raise ArticError(f"--output-hz: {args.output_hz} is not a positive rate in Hz; give e.g. 1000")
     model = load_model(args)
+    if args.output_hz == CONFIG_RATE:
+        args.output_hz = model.predict_hz  # the rate a controller predicts at between frames
     check_live_arguments(args)
     if args.source:
         return run_track_live(args, model)
