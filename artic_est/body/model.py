@@ -76,13 +76,9 @@ class MarkerModel:
 
         # segments: joint, parent-link placement in the parent joint's frame, axis
         self._segment_joint = [model.getJointId(s.joint) for s in config.segments]
-        self._segment_parent_rot = []
-        self._segment_parent_trans = []
-        for seg in config.segments:
-            parent_link = info.joints[seg.joint].parent
-            placement = model.frames[model.getFrameId(parent_link, pin.BODY)].placement
-            self._segment_parent_rot.append(placement.rotation.copy())
-            self._segment_parent_trans.append(placement.translation.copy())
+        parents = [model.frames[model.getFrameId(info.joints[s.joint].parent, pin.BODY)].placement for s in config.segments]
+        self._segment_parent_rot = np.array([pl.rotation for pl in parents]).reshape(-1, 3, 3)
+        self._segment_parent_trans = np.array([pl.translation for pl in parents]).reshape(-1, 3)
         self._segment_axis = np.array([s.axis for s in config.segments]).reshape(-1, 3)
         # markers moved by each segment: the segment joint supports the marker's joint
         self._segment_moves = np.array(
@@ -100,6 +96,7 @@ class MarkerModel:
         if self.floating:
             self.lower[:7], self.upper[:7] = -np.inf, np.inf
         self.jerk_psd = self._tangent_psd()
+        self._prior_rot = pin.rpy.rpyToMatrix(np.array(config.base.prior.rpy))  # a fixed base's orientation at r = 0
 
         self.data = model.createData()
         self._placements, self._placement_refs = placement_view(self.data)  # the view, the SE3 references it keeps alive
@@ -154,16 +151,14 @@ class MarkerModel:
         if self.floating:
             self._rot_base, self._trans_base = np.eye(3), np.zeros(3)
         else:
-            prior_rot = pin.rpy.rpyToMatrix(np.array(self.config.base.prior.rpy))
             self._base_r = p[3:6].copy()
-            self._rot_base = prior_rot @ pin.exp3(self._base_r)
+            self._rot_base = self._prior_rot @ pin.exp3(self._base_r)
             self._trans_base = p[0:3].copy()
-        for k, (j, rot, trans, axis) in enumerate(
-            zip(self._segment_joint, self._segment_parent_rot, self._segment_parent_trans, self._segment_axis)
-        ):
-            placement = self.pin_model.jointPlacements[j]
-            placement.translation = trans + rot @ (p[prm.segments][k] * axis)
-            self.pin_model.jointPlacements[j] = placement
+        lengths = p[prm.segments]
+        translations = self._segment_parent_trans + np.einsum("kij,kj->ki", self._segment_parent_rot, lengths[:, None] * self._segment_axis)
+        placements = self.pin_model.jointPlacements  # references into the model: set in place
+        for j, translation in zip(self._segment_joint, translations):
+            placements[j].translation = translation
         offsets = p[prm.offsets].reshape(self.n_markers, 3)
         self._marker_local = np.einsum("mij,mj->mi", self._link_rot, offsets) + self._link_trans
 
