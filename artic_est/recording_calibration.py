@@ -119,27 +119,34 @@ def _run(model: MarkerModel, times: Array, markers: Array, keep_whitening: bool,
 
 
 class _Whitening:
-    """Each updated frame's innovation y - h(q_pred) on its used markers, whitened by its S = H P H' + R (as the base run had them)."""
+    """Each updated frame's innovation y - h(q_pred) on its used markers, whitened by its S = H P H' + R (as the base run had them).
+
+    The frames are grouped by how many markers they used, each group's algebra batched; `residuals` keeps the frames' order.
+    """
 
     def __init__(self, run: _InnovationEKF, markers: Array) -> None:
-        self.frames, self.rows, self.inverse_roots = [], [], []
-        variance = run.variance
-        for k in np.flatnonzero(run.used.any(axis=1) & ~np.isnan(run.predicted[:, 0, 0])):
-            used = np.flatnonzero(run.used[k])
-            h = run.jacobians[k, used].reshape(-1, run.nv)
-            s = h @ run.p_qq[k] @ h.T + np.diag(np.repeat(variance[used], 3))
-            self.frames.append(k)
-            self.rows.append(used)
-            self.inverse_roots.append(np.linalg.inv(np.linalg.cholesky(s)))
+        frames = np.flatnonzero(run.used.any(axis=1) & ~np.isnan(run.predicted[:, 0, 0]))
+        counts = run.used[frames].sum(axis=1)
+        starts = np.concatenate([[0], np.cumsum(3 * counts)])  # each frame's first row in the residuals
+        self.size = int(starts[-1])
+        self.groups = []  # (frames (n,), their used markers (n, u), their rows (n, 3u), inverse roots (n, 3u, 3u))
+        for u in np.unique(counts):
+            mine = np.flatnonzero(counts == u)
+            k = frames[mine]
+            used = np.nonzero(run.used[k])[1].reshape(len(k), u)  # row-major: each frame's markers in order
+            h = run.jacobians[k[:, None], used].reshape(len(k), 3 * u, run.nv)
+            s = h @ run.p_qq[k] @ h.transpose(0, 2, 1) + np.eye(3 * u) * np.repeat(run.variance[used], 3, axis=1)[:, None, :]
+            rows = starts[mine, None] + np.arange(3 * u)
+            self.groups.append((k, used, rows, np.linalg.inv(np.linalg.cholesky(s))))
         self.markers = markers
 
     def residuals(self, predicted: Array) -> Array:
         """Whitened innovations (n_e,) of a run's predicted positions (T, M, 3) (0 where a run lost a frame)."""
-        out = []
-        for k, used, root in zip(self.frames, self.rows, self.inverse_roots):
-            nu = (self.markers[k, used] - predicted[k, used]).reshape(-1)
-            out.append(root @ np.nan_to_num(nu))
-        return np.concatenate(out) if out else np.zeros(0)
+        out = np.empty(self.size)
+        for k, used, rows, roots in self.groups:
+            nu = (self.markers[k[:, None], used] - predicted[k[:, None], used]).reshape(len(k), -1, 1)
+            out[rows] = (roots @ np.where(np.isnan(nu), 0.0, nu))[..., 0]
+        return out
 
 
 def stages(n: int) -> list[int]:
