@@ -41,6 +41,7 @@ import numpy.typing as npt
 
 from .ekf import LOG_2PI, JerkEKF
 from .identifiability import frame_information, identified_directions, prior_root
+from .lockstep import Lockstep
 from .model import MarkerModel
 
 if TYPE_CHECKING:
@@ -161,36 +162,46 @@ def stages(n: int) -> list[int]:
 
 
 class _Passes:
-    """Filter passes over (the first frames of) one recording at parameters p, forked into `workers` processes for a batch."""
+    """Filter passes over (the first frames of) one recording at parameters p; held passes at many p stepped together
+    (`Lockstep`), forked into `workers` processes for a batch."""
 
-    def __init__(self, model: MarkerModel, times: Array, markers: Array, workers: int, options: dict) -> None:
+    def __init__(self, model: MarkerModel, times: Array, markers: Array, workers: int, batch: int, options: dict) -> None:
         self.model = model.with_params(model.p)  # a private copy: set_params never reaches the caller
         self.times, self.markers, self.options = times, markers, options
+        self.held_options = {**options, "gate_probability": 1.0}  # nothing gated
         self.count = 0
         self.pool = None
         # Fork only from the main thread of a process allowed children: a daemonic process (a multiprocessing pool's,
         # a dask worker's) may not have any, and a fork from another thread copies that thread alone (_FORKED is per process).
         forkable = threading.current_thread() is threading.main_thread() and not multiprocessing.current_process().daemon
-        if workers > 1 and forkable and "fork" in multiprocessing.get_all_start_methods():
+        self.workers = workers if workers > 1 and forkable and "fork" in multiprocessing.get_all_start_methods() else 1
+        self.lockstep = Lockstep(model, -(-batch // self.workers))  # the largest share of a batch
+        if self.workers > 1:
             global _FORKED
             _FORKED = self  # what the forked workers inherit
-            self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+            self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"))
 
     def run(self, p: Array, frames: int, held: npt.NDArray[np.bool_] | None = None, keep_whitening: bool = True) -> _InnovationEKF:
         """The filter over the first `frames` frames at p; `held` (frames, M): only those markers, none gated (smooth in p)."""
         self.count += 1
         self.model.set_params(p)
-        if held is None:
-            return _run(self.model, self.times[:frames], self.markers[:frames], keep_whitening, **self.options)
-        chosen = np.where(held[..., None], self.markers[:frames], np.nan)
-        return _run(self.model, self.times[:frames], chosen, keep_whitening, **{**self.options, "gate_probability": 1.0})
+        chosen, options = (self.markers[:frames], self.options) if held is None else (self._chosen(frames, held), self.held_options)
+        return _run(self.model, self.times[:frames], chosen, keep_whitening, **options)
 
-    def predictions(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> list[Array]:
-        """The predicted markers (frames, M, 3) of the held-marker pass at each p, in parallel where forked."""
-        if self.pool is None:
-            return [self.run(p, frames, held, keep_whitening=False).predicted for p in ps]
+    def held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
+        """The predicted markers (B, frames, M, 3) and log-likelihoods (B,) of the held-marker pass at each p, in parallel where forked."""
         self.count += len(ps)
-        return list(self.pool.map(_forked_predictions, ps, [frames] * len(ps), [held] * len(ps)))
+        shares = [list(share) for share in np.array_split(np.arange(len(ps)), min(self.workers, len(ps)))]
+        if self.pool is None or len(shares) == 1:
+            return self._held(ps, frames, held)
+        out = list(self.pool.map(_forked_held, [[ps[i] for i in share] for share in shares], [frames] * len(shares), [held] * len(shares)))
+        return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
+
+    def _held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
+        return self.lockstep.run(ps, self.times[:frames], self._chosen(frames, held), **self.options)
+
+    def _chosen(self, frames: int, held: npt.NDArray[np.bool_]) -> Array:
+        return np.where(held[..., None], self.markers[:frames], np.nan)
 
     def close(self) -> None:
         if self.pool is not None:
@@ -200,9 +211,9 @@ class _Passes:
 _FORKED: _Passes | None = None
 
 
-def _forked_predictions(p: Array, frames: int, held: npt.NDArray[np.bool_]) -> Array:
+def _forked_held(ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
     assert _FORKED is not None
-    return _FORKED.run(p, frames, held, keep_whitening=False).predicted
+    return _FORKED._held(ps, frames, held)
 
 
 def fit_recording(
@@ -252,22 +263,22 @@ def fit_recording(
     prior_z = basis.T @ prior_info @ basis  # (r, r)
     lower, upper = prm.lower, prm.upper
 
-    def objective(p: Array, ekf: _InnovationEKF) -> float:
-        return ekf.likelihood - 0.5 * float(np.sum((whiten @ (p - prm.values)) ** 2))
+    def objective(p: Array, likelihood: float) -> float:
+        return likelihood - 0.5 * float(np.sum((whiten @ (p - prm.values)) ** 2))
 
-    passes = _Passes(model, times, markers, min(2, os.cpu_count() or 1) if workers is None else workers, options)
+    passes = _Passes(model, times, markers, min(2, os.cpu_count() or 1) if workers is None else workers, r, options)
     try:
         p = np.clip(model.p.copy(), lower, upper)
         steps = 0
         for frames in stages(len(times)):
             held = passes.run(p, frames).used.copy()
             base = passes.run(p, frames, held)
-            value = objective(p, base)
+            value = objective(p, base.likelihood)
             whitening = _Whitening(base, markers[:frames])
             e = whitening.residuals(base.predicted)
             if progress is not None:
                 progress("refining on the recording", 0, r)
-            moved = passes.predictions([np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper) for j in range(r)], frames, held)
+            moved, _ = passes.held([np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper) for j in range(r)], frames, held)
             jacobian = np.stack([(whitening.residuals(m) - e) / DIFFERENCE_STEP for m in moved], axis=1)
             for _ in range(iterations):
                 metric = jacobian.T @ jacobian + prior_z
@@ -277,10 +288,10 @@ def fit_recording(
                 gained = False
                 for _ in range(6):  # halve until the likelihood rises
                     trial = np.clip(p + basis @ step, lower, upper)
-                    trial_run = passes.run(trial, frames, held)
-                    trial_value = objective(trial, trial_run)
+                    trial_predicted, trial_likelihood = passes.held([trial], frames, held)
+                    trial_value = objective(trial, float(trial_likelihood[0]))
                     moved_by = unbasis @ (trial - p)
-                    e_trial = whitening.residuals(trial_run.predicted)
+                    e_trial = whitening.residuals(trial_predicted[0])
                     jacobian += np.outer(e_trial - e - jacobian @ moved_by, moved_by / float(moved_by @ moved_by))  # Broyden
                     if trial_value > value:
                         p, value, e, gained = trial, trial_value, e_trial, True
