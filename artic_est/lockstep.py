@@ -12,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
-from numba import typed
 
 from .ekf import JerkEKF
 from .errors import TrackingError
@@ -46,10 +45,11 @@ class Lockstep:
         positions, jac = np.empty((b_count, n_markers, 3)), np.empty((b_count, n_markers, 3, nv))
         used, gated = np.empty((b_count, n_markers), np.bool_), np.empty((b_count, n_markers), np.bool_)
         n_used, log_likelihood = np.zeros(b_count, np.int64), np.zeros(b_count)
+        placements = np.empty((b_count,) + model._placements.shape)  # each filter's joint placements and Jacobian, copied per frame
+        jacobians = np.empty((b_count,) + model._jacobian.shape)
         kinematics = (
-            typed.List([m._placements for m in models]), typed.List([m._jacobian for m in models]), model._marker_joint,
-            np.stack([m._marker_local for m in models]), model._support, np.stack([m._rot_base for m in models]),
-            np.stack([m._trans_base for m in models]), positions, jac,
+            placements, jacobians, model._marker_joint, np.stack([m._marker_local for m in models]), model._support,
+            np.stack([m._rot_base for m in models]), np.stack([m._trans_base for m in models]), positions, jac,
         )
         coupling = first._coupling
         coupling_residual = np.zeros((b_count, len(coupling)))
@@ -77,11 +77,12 @@ class Lockstep:
                     for b, f in enumerate(filters):
                         q[b] = f._advance(q[b], dq[b])
                 time = t
-            for m, q_b in zip(models, q):
+            for b, m in enumerate(models):
                 if m._placements_copied:  # pragma: no cover - Pinocchio's layout differs: the model copies its placements
-                    m.kinematics(q_b)
+                    m.kinematics(q[b])
                 else:
-                    pin.computeJointJacobians(m.pin_model, m.data, q_b)
+                    pin.computeJointJacobians(m.pin_model, m.data, q[b])
+                placements[b], jacobians[b] = m._placements, m._jacobian
             if len(coupling):
                 for b, m in enumerate(models):
                     coupling_residual[b] = -(coupling @ m.difference(first._zero, q[b]))

@@ -130,7 +130,7 @@ class _Whitening:
         counts = run.used[frames].sum(axis=1)
         starts = np.concatenate([[0], np.cumsum(3 * counts)])  # each frame's first row in the residuals
         self.size = int(starts[-1])
-        self.groups = []  # (frames (n,), their used markers (n, u), their rows (n, 3u), inverse roots (n, 3u, 3u))
+        self.groups = []  # (their (frame, marker) cells (n, u), measured (n, 3u), rows (n, 3u), inverse roots (n, 3u, 3u))
         for u in np.unique(counts):
             mine = np.flatnonzero(counts == u)
             k = frames[mine]
@@ -138,15 +138,16 @@ class _Whitening:
             h = run.jacobians[k[:, None], used].reshape(len(k), 3 * u, run.nv)
             s = h @ run.p_qq[k] @ h.transpose(0, 2, 1) + np.eye(3 * u) * np.repeat(run.variance[used], 3, axis=1)[:, None, :]
             rows = starts[mine, None] + np.arange(3 * u)
-            self.groups.append((k, used, rows, np.linalg.inv(np.linalg.cholesky(s))))
-        self.markers = markers
+            cells = k[:, None] * markers.shape[1] + used
+            measured = markers.reshape(-1, 3)[cells].reshape(len(k), 3 * u)
+            self.groups.append((cells, measured, rows, np.linalg.inv(np.linalg.cholesky(s))))
 
     def residuals(self, predicted: Array) -> Array:
         """Whitened innovations (n_e,) of a run's predicted positions (T, M, 3) (0 where a run lost a frame)."""
         out = np.empty(self.size)
-        for k, used, rows, roots in self.groups:
-            nu = (self.markers[k[:, None], used] - predicted[k[:, None], used]).reshape(len(k), -1, 1)
-            out[rows] = (roots @ np.where(np.isnan(nu), 0.0, nu))[..., 0]
+        for cells, measured, rows, roots in self.groups:
+            nu = measured - np.take(predicted.reshape(-1, 3), cells, axis=0).reshape(measured.shape)
+            out[rows] = (roots @ np.where(np.isnan(nu), 0.0, nu)[..., None])[..., 0]
         return out
 
 

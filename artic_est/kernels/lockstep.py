@@ -40,7 +40,7 @@ def update_all(
     dq: np.ndarray, used: np.ndarray, gated: np.ndarray, q_std: np.ndarray, n_used: np.ndarray, log_likelihood: np.ndarray,
     q: np.ndarray, euclidean: bool, q_index: np.ndarray, v_index: np.ndarray, lower: np.ndarray, upper: np.ndarray,
 ) -> bool:
-    """Every filter's markers (`marker_kinematics` from its joint placements and Jacobian, typed lists of B) and
+    """Every filter's markers (`marker_kinematics` from its joint placements (B, n_joints, 12) and Jacobian (B, 6, nv)) and
     `gated_update` on one frame (M, 3) [m]; a filter that used markers adds their log-density to log_likelihood (B,)
     and (Euclidean) moves q by dq. Per filter b the arguments are `marker_kinematics`' and `gated_update`'s, row b
     (marker_local (B, M, 3), rot_base (B, 3, 3), trans_base (B, 3), positions (B, M, 3), jac (B, M, 3, nv),
