@@ -292,12 +292,16 @@ def tune_jerk_psd(
     The likelihood is the filter's own (Gaussian innovations of the used markers); a golden-section
     search over log10(scale) in [low, high] finds its maximum. Returns the tuned model and the scale.
     """
+    if len(data) == 0:
+        raise TrackingError("the recording has no frame to tune the jerk model on")
     golden = (np.sqrt(5.0) - 1.0) / 2.0
     a, b = np.log10(low), np.log10(high)
 
-    def likelihood(log_scale: float) -> float:
-        track, _ = filter_recording(model, data, jerk_psd=model.jerk_psd * 10.0**log_scale)
-        return track.log_likelihood
+    def likelihood(log_scale: float) -> float:  # `filter_recording`'s, without the track
+        ekf = JerkEKF(model, jerk_psd=model.jerk_psd * 10.0**log_scale)
+        for t, frame in data:
+            ekf.step(t, frame)
+        return ekf.log_likelihood
 
     c, d = b - golden * (b - a), a + golden * (b - a)
     fc, fd = likelihood(c), likelihood(d)
