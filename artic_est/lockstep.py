@@ -4,7 +4,8 @@ A held pass (`fit_recording`'s: only the held markers, nothing gated) at one p d
 same pass at another only in its numbers: the same frames restart the track, update and predict.
 So B of them step together, two compiled calls per frame for all B (the prediction; the
 kinematics and update) and one Pinocchio call per filter, instead of B filters' Python per step
-(~35 µs a step, the index finger). Each filter's numbers are `JerkEKF`'s to the bit.
+(most of a small model's pass: the index finger's passes are ~4x faster in a batch of 27, ~1.7x
+alone). Each filter's numbers are `JerkEKF`'s to the bit.
 """
 
 from __future__ import annotations

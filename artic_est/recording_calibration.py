@@ -19,30 +19,29 @@ predicted from the others. Here:
 - Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of the recording, then
   all of it twice), each with the markers the filter uses at its start held (a pass with nothing
   gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
-  changes it continuously) and the Jacobian by forward differences (one filter pass per direction, forked over
-  up to two processes), Broyden-updated between; a step is halved until the likelihood rises.
-  The posterior is the recording's per-frame information at the filtered poses with the prior.
+  changes it continuously) and the Jacobian by forward differences (one filter pass per direction, the passes
+  stepped together (`Lockstep`) and forked over up to two processes), Broyden-updated between; a step is
+  halved until the likelihood rises. The posterior is the recording's per-frame information at the filtered
+  poses with the prior.
 
-Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames (the
-index finger: 27 directions, 25–30 s for 10,000 frames on 2 cores).
+Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames, most of them in
+lockstep at ~1/4 of a filter pass's time each (the index finger: 27 directions, ~16 s of CPU for 10,000 frames).
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-import threading
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
-from .ekf import LOG_2PI, JerkEKF
+from .ekf import JerkEKF
 from .identifiability import frame_information, identified_directions, prior_root
-from .lockstep import Lockstep
 from .model import MarkerModel
+from .recording_passes import _Passes, _Whitening
+from .recording_passes import _run as _run  # the filter pass, for the tests
 
 if TYPE_CHECKING:
     from .calibration import CalibrationResult
@@ -72,85 +71,6 @@ class RecordingFit:
     passes: int
 
 
-class _InnovationEKF(JerkEKF):
-    """A JerkEKF that keeps each frame's predicted marker positions (and, asked, what whitens its innovation).
-
-    Its `likelihood` counts a gated marker as one at the gate, so that it changes continuously as
-    a marker crosses the gate: the filter's own `log_likelihood` leaves a gated marker out, a jump
-    of several nats there, which a fit over p would chase.
-    """
-
-    def __init__(self, model: MarkerModel, n_frames: int, keep_whitening: bool, **options) -> None:
-        super().__init__(model, **options)
-        self.frame = -1
-        self.gated_term = 0.0  # the gated markers' log-density at the gate, summed
-        self.predicted = np.full((n_frames, model.n_markers, 3), np.nan)
-        self.keep_whitening = keep_whitening
-        if keep_whitening:
-            self.p_qq = np.zeros((n_frames, self.nv, self.nv))
-            self.jacobians = np.zeros((n_frames, model.n_markers, 3, self.nv))
-            self.used = np.zeros((n_frames, model.n_markers), dtype=bool)
-
-    def _measure(self, t: float, frame: Array) -> tuple:
-        if self.keep_whitening:
-            self.p_qq[self.frame] = self.cov[: self.nv, : self.nv]  # before the update changes it
-        out = super()._measure(t, frame)
-        gated = out[1]
-        if gated.any():
-            self.gated_term -= 0.5 * float(np.sum(self.gate + 3.0 * LOG_2PI + 3.0 * np.log(self.variance[gated])))
-        positions, jac = self._predicted
-        self.predicted[self.frame] = positions
-        if self.keep_whitening:
-            self.jacobians[self.frame] = jac
-            self.used[self.frame] = out[0]
-        return out
-
-    @property
-    def likelihood(self) -> float:
-        """The log-likelihood of the markers so far, a gated marker as one at the gate [-]."""
-        return self.log_likelihood + self.gated_term
-
-
-def _run(model: MarkerModel, times: Array, markers: Array, keep_whitening: bool, **options) -> _InnovationEKF:
-    ekf = _InnovationEKF(model, len(times), keep_whitening, **options)
-    for k, (t, frame) in enumerate(zip(times, markers)):
-        ekf.frame = k
-        ekf.step(t, frame)
-    return ekf
-
-
-class _Whitening:
-    """Each updated frame's innovation y - h(q_pred) on its used markers, whitened by its S = H P H' + R (as the base run had them).
-
-    The frames are grouped by how many markers they used, each group's algebra batched; `residuals` keeps the frames' order.
-    """
-
-    def __init__(self, run: _InnovationEKF, markers: Array) -> None:
-        frames = np.flatnonzero(run.used.any(axis=1) & ~np.isnan(run.predicted[:, 0, 0]))
-        counts = run.used[frames].sum(axis=1)
-        starts = np.concatenate([[0], np.cumsum(3 * counts)])  # each frame's first row in the residuals
-        self.size = int(starts[-1])
-        self.groups = []  # (their (frame, marker) cells (n, u), measured (n, 3u), rows (n, 3u), inverse roots (n, 3u, 3u))
-        for u in np.unique(counts):
-            mine = np.flatnonzero(counts == u)
-            k = frames[mine]
-            used = np.nonzero(run.used[k])[1].reshape(len(k), u)  # row-major: each frame's markers in order
-            h = run.jacobians[k[:, None], used].reshape(len(k), 3 * u, run.nv)
-            s = h @ run.p_qq[k] @ h.transpose(0, 2, 1) + np.eye(3 * u) * np.repeat(run.variance[used], 3, axis=1)[:, None, :]
-            rows = starts[mine, None] + np.arange(3 * u)
-            cells = k[:, None] * markers.shape[1] + used
-            measured = markers.reshape(-1, 3)[cells].reshape(len(k), 3 * u)
-            self.groups.append((cells, measured, rows, np.linalg.inv(np.linalg.cholesky(s))))
-
-    def residuals(self, predicted: Array) -> Array:
-        """Whitened innovations (n_e,) of a run's predicted positions (T, M, 3) (0 where a run lost a frame)."""
-        out = np.empty(self.size)
-        for cells, measured, rows, roots in self.groups:
-            nu = measured - np.take(predicted.reshape(-1, 3), cells, axis=0).reshape(measured.shape)
-            out[rows] = (roots @ np.where(np.isnan(nu), 0.0, nu)[..., None])[..., 0]
-        return out
-
-
 def stages(n: int) -> list[int]:
     """Frames of each Gauss–Newton stage over a recording of n frames.
 
@@ -160,61 +80,6 @@ def stages(n: int) -> list[int]:
     the whitening anew where the first stopped.
     """
     return ([n // 4] if n // 4 >= MIN_STAGE_FRAMES else []) + [n, n]
-
-
-class _Passes:
-    """Filter passes over (the first frames of) one recording at parameters p; held passes at many p stepped together
-    (`Lockstep`), forked into `workers` processes for a batch."""
-
-    def __init__(self, model: MarkerModel, times: Array, markers: Array, workers: int, batch: int, options: dict) -> None:
-        self.model = model.with_params(model.p)  # a private copy: set_params never reaches the caller
-        self.times, self.markers, self.options = times, markers, options
-        self.held_options = {**options, "gate_probability": 1.0}  # nothing gated
-        self.count = 0
-        self.pool = None
-        # Fork only from the main thread of a process allowed children: a daemonic process (a multiprocessing pool's,
-        # a dask worker's) may not have any, and a fork from another thread copies that thread alone (_FORKED is per process).
-        forkable = threading.current_thread() is threading.main_thread() and not multiprocessing.current_process().daemon
-        self.workers = workers if workers > 1 and forkable and "fork" in multiprocessing.get_all_start_methods() else 1
-        self.lockstep = Lockstep(model, -(-batch // self.workers))  # the largest share of a batch
-        if self.workers > 1:
-            global _FORKED
-            _FORKED = self  # what the forked workers inherit
-            self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"))
-
-    def run(self, p: Array, frames: int, held: npt.NDArray[np.bool_] | None = None, keep_whitening: bool = True) -> _InnovationEKF:
-        """The filter over the first `frames` frames at p; `held` (frames, M): only those markers, none gated (smooth in p)."""
-        self.count += 1
-        self.model.set_params(p)
-        chosen, options = (self.markers[:frames], self.options) if held is None else (self._chosen(frames, held), self.held_options)
-        return _run(self.model, self.times[:frames], chosen, keep_whitening, **options)
-
-    def held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
-        """The predicted markers (B, frames, M, 3) and log-likelihoods (B,) of the held-marker pass at each p, in parallel where forked."""
-        self.count += len(ps)
-        shares = [list(share) for share in np.array_split(np.arange(len(ps)), min(self.workers, len(ps)))]
-        if self.pool is None or len(shares) == 1:
-            return self._held(ps, frames, held)
-        out = list(self.pool.map(_forked_held, [[ps[i] for i in share] for share in shares], [frames] * len(shares), [held] * len(shares)))
-        return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
-
-    def _held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
-        return self.lockstep.run(ps, self.times[:frames], self._chosen(frames, held), **self.options)
-
-    def _chosen(self, frames: int, held: npt.NDArray[np.bool_]) -> Array:
-        return np.where(held[..., None], self.markers[:frames], np.nan)
-
-    def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown()
-
-
-_FORKED: _Passes | None = None
-
-
-def _forked_held(ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
-    assert _FORKED is not None
-    return _FORKED._held(ps, frames, held)
 
 
 def fit_recording(
