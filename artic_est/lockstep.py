@@ -10,6 +10,8 @@ alone). Each filter's numbers are `JerkEKF`'s to the bit.
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
@@ -55,10 +57,18 @@ class Lockstep:
         coupling = first._coupling
         coupling_residual = np.zeros((b_count, len(coupling)))
         euclidean, limits = first._euclidean, first._limits
+        predicting = (first.psd, first._max_variance, q_std, dq, euclidean, *limits)
+        updating = (first.variance, first.gate, coupling, coupling_residual, first._coupling_variance, dq, used, gated, q_std,
+                    n_used, log_likelihood, q, euclidean, *limits)  # fmt: skip
+        # each filter's kinematics at its q: Pinocchio's pass, read in place (or, if its layout differs, the model's copy)
+        passes = [m.kinematics if m._placements_copied else partial(pin.computeJointJacobians, m.pin_model, m.data) for m in models]
+        sources = [(m._placements, m._jacobian) for m in models]
+        reacquire, lost_frames = first.reacquire_after_s, first.lost_frames
+        lost_after_update = lost_frames if first.marker_lost_s < 0.0 else 0  # nothing gated: `step`'s count after an update
         predicted = np.full((b_count, len(times), n_markers, 3), np.nan)
         time, last_update, bad_frames = None, 0.0, 0
         for k, (t, frame) in enumerate(zip(times, markers)):
-            if time is None or t - last_update > first.reacquire_after_s or bad_frames >= first.lost_frames:  # `JerkEKF.step`'s restart
+            if time is None or t - last_update > reacquire or bad_frames >= lost_frames:  # `JerkEKF.step`'s restart
                 if np.isinf(frame).any():
                     raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
                 if np.isnan(frame).any(axis=1).all():
@@ -73,30 +83,26 @@ class Lockstep:
             if t < time:
                 raise TrackingError(f"time goes backwards: {t} s after {time} s; give frames in time order")
             if t > time:
-                predict_all(q, va, cov, t - time, first.psd, first._max_variance, q_std, dq, euclidean, *limits)
+                predict_all(q, va, cov, t - time, *predicting)
                 if not euclidean:
                     for b, f in enumerate(filters):
                         q[b] = f._advance(q[b], dq[b])
                 time = t
-            for b, m in enumerate(models):
-                if m._placements_copied:  # pragma: no cover - Pinocchio's layout differs: the model copies its placements
-                    m.kinematics(q[b])
-                else:
-                    pin.computeJointJacobians(m.pin_model, m.data, q[b])
-                placements[b], jacobians[b] = m._placements, m._jacobian
+            for b, (kinematics_pass, (placement, jacobian)) in enumerate(zip(passes, sources)):
+                kinematics_pass(q[b])
+                placements[b], jacobians[b] = placement, jacobian
             if len(coupling):
                 for b, m in enumerate(models):
                     coupling_residual[b] = -(coupling @ m.difference(first._zero, q[b]))
-            if not update_all(
-                *kinematics, cov, va, frame, first.variance, first.gate, coupling, coupling_residual, first._coupling_variance, dq,
-                used, gated, q_std, n_used, log_likelihood, q, euclidean, *limits,
-            ):
+            if not update_all(*kinematics, cov, va, frame, *updating):
                 raise TrackingError(f"frame at t={t} s contains inf; write NaN for a missing marker")
             if n_used[0]:
                 if not euclidean:
                     for b, f in enumerate(filters):
                         q[b] = f._advance(q[b], dq[b])
                 last_update = t
-            bad_frames = first.lost_frames if n_used[0] and first.marker_lost_s < 0.0 else 0  # nothing gated: `step`'s count
+                bad_frames = lost_after_update
+            else:
+                bad_frames = 0
             predicted[:, k] = positions
         return predicted, log_likelihood
