@@ -57,8 +57,8 @@ class Lockstep:
         coupling = first._coupling
         coupling_residual = np.zeros((b_count, len(coupling)))
         euclidean, limits = first._euclidean, first._limits
-        predicting = (first.psd, first._max_variance, q_std, dq, euclidean, *limits)
-        updating = (first.variance, first.gate, coupling, coupling_residual, first._coupling_variance, dq, used, gated, q_std,
+        predicting: tuple = (first.psd, first._max_variance, q_std, dq, euclidean, *limits)
+        updating: tuple = (first.variance, first.gate, coupling, coupling_residual, first._coupling_variance, dq, used, gated, q_std,
                     n_used, log_likelihood, q, euclidean, *limits)  # fmt: skip
         # each filter's kinematics at its q: Pinocchio's pass, read in place (or, if its layout differs, the model's copy)
         passes = [m.kinematics if m._placements_copied else partial(pin.computeJointJacobians, m.pin_model, m.data) for m in models]

@@ -127,14 +127,16 @@ class _Passes:
         chosen, options = (self.markers[:frames], self.options) if held is None else (self._chosen(frames, held), self.held_options)
         return _run(self.model, self.times[:frames], chosen, keep_whitening, **options)
 
-    def held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
-        """The predicted markers (B, frames, M, 3) and log-likelihoods (B,) of the held-marker pass at each p, in parallel where forked."""
+    def held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[list[Array], Array]:
+        """The predicted markers (frames, M, 3) and the log-likelihood of the held-marker pass at each p (B,), in parallel where forked."""
         self.count += len(ps)
         shares = [list(share) for share in np.array_split(np.arange(len(ps)), min(self.workers, len(ps)))]
         if self.pool is None or len(shares) == 1:
-            return self._held(ps, frames, held)
-        out = list(self.pool.map(_forked_held, [[ps[i] for i in share] for share in shares], [frames] * len(shares), [held] * len(shares)))
-        return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
+            out = [self._held(ps, frames, held)]
+        else:
+            batches = [[ps[i] for i in share] for share in shares]
+            out = list(self.pool.map(_forked_held, batches, [frames] * len(shares), [held] * len(shares)))
+        return [predicted for share in out for predicted in share[0]], np.concatenate([share[1] for share in out])
 
     def _held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
         return self.lockstep.run(ps, self.times[:frames], self._chosen(frames, held), **self.options)
