@@ -24,8 +24,9 @@ predicted from the others. Here:
   halved until the likelihood rises. The posterior is the recording's per-frame information at the filtered
   poses with the prior.
 
-Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames, most of them in
-lockstep at ~1/4 of a filter pass's time each (the index finger: 27 directions, ~16 s of CPU for 10,000 frames).
+Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames, all but ~7 of them
+held passes in lockstep at 1/4 (a batch) to 1/2 (alone) of a filter pass's time (the index finger: 27
+directions, 10,000 frames in 12-15 s of CPU, 13 s on 2 cores).
 """
 
 from __future__ import annotations
