@@ -11,7 +11,8 @@ import yaml
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.calibration.identifiability import DEFAULT_THRESHOLD, frame_information, told_part
-from artic_est.calibration.recording import _run, fit_recording
+from artic_est.calibration.recording import fit_recording
+from artic_est.calibration.recording_passes import _run
 from artic_est.errors import CalibrationError, ConfigError
 from artic_est.files.angles import write_calibrated_yaml
 from artic_est.kernels import jerk_transition

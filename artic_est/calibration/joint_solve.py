@@ -59,7 +59,7 @@ def calibrate(
         min_range_rad: A revolute joint moving less than this over the frames gets a warning
             (a prismatic one: under 10 % of its limits' span).
         times: Frame times (T,) [s] of the recording. With `frames="all"` they make it a
-            whole-recording calibration (`recording_calibration`): the joint solve on
+            whole-recording calibration (`calibration.recording`): the joint solve on
             `RECORDING_START_FRAMES` spread-out frames, then the parameters that maximise the
             tracking filter's likelihood of every frame — consistent where the joint solve keeps
             a bias of order σ².

@@ -19,20 +19,19 @@ predicted from the others. Here:
 - Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of the recording, then
   all of it twice), each with the markers the filter uses at its start held (a pass with nothing
   gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
-  changes it continuously) and the Jacobian by forward differences (one filter pass per direction, forked over
-  up to two processes), Broyden-updated between; a step is halved until the likelihood rises.
-  The posterior is the recording's per-frame information at the filtered poses with the prior.
+  changes it continuously) and the Jacobian by forward differences (one filter pass per direction, the passes
+  stepped together (`Lockstep`) and forked over up to two processes), Broyden-updated between; a step is
+  halved until the likelihood rises. The posterior is the recording's per-frame information at the filtered
+  poses with the prior.
 
-Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames (the
-index finger: 27 directions, 25–30 s for 10,000 frames on 2 cores).
+Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames, all but ~7 of them
+held passes in lockstep at 1/4 (a batch) to 1/2 (alone) of a filter pass's time (the index finger: 27
+directions, 10,000 frames in 12-15 s of CPU, 13 s on 2 cores).
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import os
-import threading
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -40,8 +39,9 @@ import numpy as np
 import numpy.typing as npt
 
 from ..body.model import MarkerModel
-from ..tracking.ekf import LOG_2PI, JerkEKF
+from ..tracking.ekf import JerkEKF
 from .identifiability import frame_information, identified_directions, prior_root
+from .recording_passes import _Passes, _Whitening
 
 if TYPE_CHECKING:
     from . import CalibrationResult
@@ -71,77 +71,6 @@ class RecordingFit:
     passes: int
 
 
-class _InnovationEKF(JerkEKF):
-    """A JerkEKF that keeps each frame's predicted marker positions (and, asked, what whitens its innovation).
-
-    Its `likelihood` counts a gated marker as one at the gate, so that it changes continuously as
-    a marker crosses the gate: the filter's own `log_likelihood` leaves a gated marker out, a jump
-    of several nats there, which a fit over p would chase.
-    """
-
-    def __init__(self, model: MarkerModel, n_frames: int, keep_whitening: bool, **options) -> None:
-        super().__init__(model, **options)
-        self.frame = -1
-        self.gated_term = 0.0  # the gated markers' log-density at the gate, summed
-        self.predicted = np.full((n_frames, model.n_markers, 3), np.nan)
-        self.keep_whitening = keep_whitening
-        if keep_whitening:
-            self.p_qq = np.zeros((n_frames, self.nv, self.nv))
-            self.jacobians = np.zeros((n_frames, model.n_markers, 3, self.nv))
-            self.used = np.zeros((n_frames, model.n_markers), dtype=bool)
-
-    def _measure(self, t: float, frame: Array) -> tuple:
-        if self.keep_whitening:
-            self.p_qq[self.frame] = self.cov[: self.nv, : self.nv]  # before the update changes it
-        out = super()._measure(t, frame)
-        gated = out[1]
-        if gated.any():
-            self.gated_term -= 0.5 * float(np.sum(self.gate + 3.0 * LOG_2PI + 3.0 * np.log(self.variance[gated])))
-        positions, jac = self._predicted
-        self.predicted[self.frame] = positions
-        if self.keep_whitening:
-            self.jacobians[self.frame] = jac
-            self.used[self.frame] = out[0]
-        return out
-
-    @property
-    def likelihood(self) -> float:
-        """The log-likelihood of the markers so far, a gated marker as one at the gate [-]."""
-        return self.log_likelihood + self.gated_term
-
-
-def _run(model: MarkerModel, times: Array, markers: Array, keep_whitening: bool, **options) -> _InnovationEKF:
-    ekf = _InnovationEKF(model, len(times), keep_whitening, **options)
-    for k, (t, frame) in enumerate(zip(times, markers)):
-        ekf.frame = k
-        ekf.step(t, frame)
-    return ekf
-
-
-class _Whitening:
-    """Each updated frame's innovation y - h(q_pred) on its used markers, whitened by its S = H P H' + R (as the base run had them)."""
-
-    def __init__(self, run: _InnovationEKF, markers: Array) -> None:
-        self.frames, self.rows, self.inverse_roots = [], [], []
-        variance = run.variance
-        for k in np.flatnonzero(run.used.any(axis=1) & ~np.isnan(run.predicted[:, 0, 0])):
-            used = np.flatnonzero(run.used[k])
-            h = run.jacobians[k, used].reshape(-1, run.nv)
-            s = h @ run.p_qq[k] @ h.T + np.diag(np.repeat(variance[used], 3))
-            self.frames.append(k)
-            self.rows.append(used)
-            self.inverse_roots.append(np.linalg.inv(np.linalg.cholesky(s)))
-        self.markers = markers
-
-    def residuals(self, predicted: Array) -> Array:
-        """Whitened innovations (n_e,) of a run's predicted positions (T, M, 3) (0 where a run lost a frame)."""
-        out = []
-        for k, used, root in zip(self.frames, self.rows, self.inverse_roots):
-            nu = (self.markers[k, used] - predicted[k, used]).reshape(-1)
-            out.append(root @ np.nan_to_num(nu))
-        return np.concatenate(out) if out else np.zeros(0)
-
-
 def stages(n: int) -> list[int]:
     """Frames of each Gauss–Newton stage over a recording of n frames.
 
@@ -151,51 +80,6 @@ def stages(n: int) -> list[int]:
     the whitening anew where the first stopped.
     """
     return ([n // 4] if n // 4 >= MIN_STAGE_FRAMES else []) + [n, n]
-
-
-class _Passes:
-    """Filter passes over (the first frames of) one recording at parameters p, forked into `workers` processes for a batch."""
-
-    def __init__(self, model: MarkerModel, times: Array, markers: Array, workers: int, options: dict) -> None:
-        self.model = model.with_params(model.p)  # a private copy: set_params never reaches the caller
-        self.times, self.markers, self.options = times, markers, options
-        self.count = 0
-        self.pool = None
-        # Fork only from the main thread of a process allowed children: a daemonic process (a multiprocessing pool's,
-        # a dask worker's) may not have any, and a fork from another thread copies that thread alone (_FORKED is per process).
-        forkable = threading.current_thread() is threading.main_thread() and not multiprocessing.current_process().daemon
-        if workers > 1 and forkable and "fork" in multiprocessing.get_all_start_methods():
-            global _FORKED
-            _FORKED = self  # what the forked workers inherit
-            self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
-
-    def run(self, p: Array, frames: int, held: npt.NDArray[np.bool_] | None = None, keep_whitening: bool = True) -> _InnovationEKF:
-        """The filter over the first `frames` frames at p; `held` (frames, M): only those markers, none gated (smooth in p)."""
-        self.count += 1
-        self.model.set_params(p)
-        if held is None:
-            return _run(self.model, self.times[:frames], self.markers[:frames], keep_whitening, **self.options)
-        chosen = np.where(held[..., None], self.markers[:frames], np.nan)
-        return _run(self.model, self.times[:frames], chosen, keep_whitening, **{**self.options, "gate_probability": 1.0})
-
-    def predictions(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> list[Array]:
-        """The predicted markers (frames, M, 3) of the held-marker pass at each p, in parallel where forked."""
-        if self.pool is None:
-            return [self.run(p, frames, held, keep_whitening=False).predicted for p in ps]
-        self.count += len(ps)
-        return list(self.pool.map(_forked_predictions, ps, [frames] * len(ps), [held] * len(ps)))
-
-    def close(self) -> None:
-        if self.pool is not None:
-            self.pool.shutdown()
-
-
-_FORKED: _Passes | None = None
-
-
-def _forked_predictions(p: Array, frames: int, held: npt.NDArray[np.bool_]) -> Array:
-    assert _FORKED is not None
-    return _FORKED.run(p, frames, held, keep_whitening=False).predicted
 
 
 def fit_recording(
@@ -245,22 +129,22 @@ def fit_recording(
     prior_z = basis.T @ prior_info @ basis  # (r, r)
     lower, upper = prm.lower, prm.upper
 
-    def objective(p: Array, ekf: _InnovationEKF) -> float:
-        return ekf.likelihood - 0.5 * float(np.sum((whiten @ (p - prm.values)) ** 2))
+    def objective(p: Array, likelihood: float) -> float:
+        return likelihood - 0.5 * float(np.sum((whiten @ (p - prm.values)) ** 2))
 
-    passes = _Passes(model, times, markers, min(2, os.cpu_count() or 1) if workers is None else workers, options)
+    passes = _Passes(model, times, markers, min(2, os.cpu_count() or 1) if workers is None else workers, r, options)
     try:
         p = np.clip(model.p.copy(), lower, upper)
         steps = 0
         for frames in stages(len(times)):
             held = passes.run(p, frames).used.copy()
             base = passes.run(p, frames, held)
-            value = objective(p, base)
+            value = objective(p, base.likelihood)
             whitening = _Whitening(base, markers[:frames])
             e = whitening.residuals(base.predicted)
             if progress is not None:
                 progress("refining on the recording", 0, r)
-            moved = passes.predictions([np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper) for j in range(r)], frames, held)
+            moved, _ = passes.held([np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper) for j in range(r)], frames, held)
             jacobian = np.stack([(whitening.residuals(m) - e) / DIFFERENCE_STEP for m in moved], axis=1)
             for _ in range(iterations):
                 metric = jacobian.T @ jacobian + prior_z
@@ -270,10 +154,10 @@ def fit_recording(
                 gained = False
                 for _ in range(6):  # halve until the likelihood rises
                     trial = np.clip(p + basis @ step, lower, upper)
-                    trial_run = passes.run(trial, frames, held)
-                    trial_value = objective(trial, trial_run)
+                    trial_predicted, trial_likelihood = passes.held([trial], frames, held)
+                    trial_value = objective(trial, float(trial_likelihood[0]))
                     moved_by = unbasis @ (trial - p)
-                    e_trial = whitening.residuals(trial_run.predicted)
+                    e_trial = whitening.residuals(trial_predicted[0])
                     jacobian += np.outer(e_trial - e - jacobian @ moved_by, moved_by / float(moved_by @ moved_by))  # Broyden
                     if trial_value > value:
                         p, value, e, gained = trial, trial_value, e_trial, True

@@ -86,9 +86,8 @@ class ModelConfig:
         marker_std: Measurement noise std per marker [m], in marker order.
         jerk_psd: Spectral density per tracked joint name, plus `base_xyz`, `base_rot` keys.
         predict_hz: `rates.predict_hz` [Hz], the rate a controller predicts at between frames
-            (the paper's 1 kHz). Informational: the filter predicts to each frame's own time and
-            `track --output-hz` sets an output grid; kept in a calibrated YAML, read by
-            benchmarks/bench_tracking.py as its output rate.
+            (the paper's 1 kHz): `track --output-hz` without a value writes a row every 1/predict_hz s
+            (the filter itself predicts to each frame's own time); kept in a calibrated YAML.
     """
 
     name: str
