@@ -1,4 +1,4 @@
-"""JerkEKF and RTS smoother on simulated recordings with known truth."""
+"""JerkEKF on simulated recordings with known truth, and the kernels it steps with against textbook algebra."""
 
 from __future__ import annotations
 
@@ -14,11 +14,10 @@ from artic_est.kernels import gated_update, jerk_transition, predict_covariance
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
 from artic_est.tracking.ekf import JerkEKF
-from artic_est.tracking.recording import filter_recording, track_recording, tracking_errors
+from artic_est.tracking.recording import filter_recording
 
 from conftest import CHAIN_FLOATING, INDEX_FINGER, assert_close
-
-SETTLE_S = 0.5  # convergence time skipped before scoring
+from tracks import SETTLE_S, random_spd, scores, transition_matrix
 
 
 @pytest.fixture(scope="module")
@@ -31,33 +30,14 @@ def recording(finger):
     return simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=3)
 
 
-def _scores(model, track, truth, start_s=SETTLE_S, end_s=np.inf):
-    errors = tracking_errors(model, track, truth.time, truth.q)
-    window = (track.time >= start_s) & (track.time <= end_s)
-    rmse = np.sqrt(np.mean(errors[window] ** 2, axis=0))
-    coverage = np.mean(np.abs(errors[window]) <= 2 * track.q_std[window], axis=0)
-    return rmse, coverage
-
-
 # kernels against textbook algebra --------------------------------------------------------------
-
-
-def transition_matrix(dt: float, nv: int) -> np.ndarray:
-    """The jerk model's dense F (3 nv, 3 nv) in the block layout [q | qd | qdd]."""
-    f, _ = jerk_transition(dt)
-    return np.kron(f, np.eye(nv))
-
-
-def _random_spd(rng, n):
-    a = rng.normal(size=(n, n))
-    return a @ a.T + n * np.eye(n)
 
 
 def test_prediction_kernel_equals_dense_f_p_ft_plus_q():
     rng = np.random.default_rng(0)
     nv, dt = 5, 0.0021
     psd = rng.uniform(1.0, 1e4, nv)
-    cov = _random_spd(rng, 3 * nv) * 1e-3
+    cov = random_spd(rng, 3 * nv) * 1e-3
     f = transition_matrix(dt, nv)
     _, qn = jerk_transition(dt)
     q = np.kron(qn, np.diag(psd))
@@ -70,7 +50,7 @@ def test_two_short_predictions_compose_into_one_long_one():
     rng = np.random.default_rng(1)
     nv = 4
     psd = rng.uniform(10.0, 1e4, nv)
-    cov = _random_spd(rng, 3 * nv) * 1e-3
+    cov = random_spd(rng, 3 * nv) * 1e-3
     split = cov.copy()
     predict_covariance(split, 0.001, psd)
     predict_covariance(split, 0.00108, psd)
@@ -83,7 +63,7 @@ def test_update_kernel_equals_joseph_form_kalman_update(nv):
     """The information-form update on the q block equals the textbook EKF update with full S."""
     rng = np.random.default_rng(2)
     m = 6
-    cov = _random_spd(rng, 3 * nv) * 1e-3
+    cov = random_spd(rng, 3 * nv) * 1e-3
     jac = rng.normal(size=(m, 3, nv)) * 0.05
     residual = rng.normal(size=(m, 3)) * 0.002
     residual[2] = np.nan  # one missing marker: its rows dropped
@@ -124,7 +104,7 @@ def test_update_kernel_equals_joseph_form_kalman_update(nv):
 def test_rmse_and_two_sigma_coverage_on_the_reference_finger(finger, recording):
     data, truth = recording
     track, _ = filter_recording(finger, data)
-    rmse, coverage = _scores(finger, track, truth)
+    rmse, coverage = scores(finger, track, truth)
     assert np.all(rmse < np.radians([2.0, 2.0, 5.0, 9.0])), np.degrees(rmse)
     assert np.all((coverage >= 0.85) & (coverage <= 0.99)), coverage
     assert rmse[0] < rmse[3]  # MCP (five markers) better than DIP (one)
@@ -200,8 +180,8 @@ def test_recovers_within_0_3_s_after_a_half_second_total_occlusion(finger):
     markers = data.markers.copy()
     markers[(data.times >= 3.0) & (data.times < 3.5)] = np.nan
     track, _ = filter_recording(finger, MarkerData(data.times, markers, data.labels, data.rate))
-    nominal, _ = _scores(finger, track, truth, SETTLE_S, 3.0)
-    after, _ = _scores(finger, track, truth, 3.7, 3.8)
+    nominal, _ = scores(finger, track, truth, SETTLE_S, 3.0)
+    after, _ = scores(finger, track, truth, 3.7, 3.8)
     assert np.sqrt(np.mean(after**2)) < 2 * np.sqrt(np.mean(nominal**2))
 
 
@@ -233,7 +213,7 @@ def test_label_swaps_and_outliers_are_gated(finger):
     settled = track.time > SETTLE_S
     caught = track.gated[settled][bad[settled]].mean()
     assert caught > 0.9
-    rmse, coverage = _scores(finger, track, truth)
+    rmse, coverage = scores(finger, track, truth)
     assert np.all(rmse < np.radians([2.5, 2.5, 6.0, 10.0])), np.degrees(rmse)
 
 
@@ -254,24 +234,6 @@ def test_estimates_stay_inside_the_joint_limits(finger):
     data, _ = simulate(finger, seconds=3.0, noise=0.006, occlusion=0.3, speed=2.0, seed=4)
     track, _ = filter_recording(finger, data)
     assert np.all(track.q >= finger.lower - 1e-12) and np.all(track.q <= finger.upper + 1e-12)
-
-
-def test_smoother_beats_the_filter(finger, recording):
-    data, truth = recording
-    filtered, smoothed = track_recording(finger, data, smooth=True)
-    rmse_f, _ = _scores(finger, filtered, truth)
-    rmse_s, coverage_s = _scores(finger, smoothed, truth)
-    assert np.all(rmse_s < 0.8 * rmse_f), (np.degrees(rmse_s), np.degrees(rmse_f))
-    # the smoother leans on the motion model over longer windows: its bands are a little optimistic
-    assert np.all((coverage_s >= 0.75) & (coverage_s <= 0.999)), coverage_s
-
-
-def test_output_grid_at_the_prediction_rate(finger, recording):
-    data, truth = recording
-    track, _ = filter_recording(finger, data, output_hz=1000.0)
-    assert_close(np.diff(track.time), np.full(len(track) - 1, 1e-3), atol=1e-9)
-    rmse, _ = _scores(finger, track, truth)
-    assert np.all(rmse < np.radians([2.0, 2.0, 5.0, 9.0]))
 
 
 def test_estimates_carry_a_copy_of_the_q_covariance(finger, recording):
@@ -297,19 +259,11 @@ def test_an_estimate_before_the_first_markers_has_an_infinite_covariance(finger)
     assert np.all(np.isinf(np.diag(estimate.q_cov))) and np.all(estimate.q_cov[~np.eye(finger.nv, dtype=bool)] == 0)
 
 
-def test_a_tracks_grid_rows_have_their_predicted_covariance(finger, recording):
-    """Regression: rows predicted between frames took the last update's covariance (q_std the prediction's)."""
-    data, _ = recording
-    track, ekf = filter_recording(finger, data.head(1.0), output_hz=1000.0)
-    assert_close(np.sqrt(np.einsum("kii->ki", track.q_cov)), track.q_std, rtol=1e-12)
-    assert track.log_likelihood == ekf.log_likelihood != 0.0
-
-
 def test_a_floating_base_model_tracks():
     model = MarkerModel.from_yaml(CHAIN_FLOATING)
     data, truth = simulate(model, seconds=4.0, rate=240.0, noise=0.002, occlusion=0.1, seed=2)
     track, _ = filter_recording(model, data)
-    rmse, coverage = _scores(model, track, truth)
+    rmse, coverage = scores(model, track, truth)
     assert np.all(rmse[:3] < 0.003) and np.all(rmse[3:6] < np.radians(3.0)), rmse
     assert np.all(coverage > 0.8), coverage
 
@@ -362,35 +316,3 @@ def test_first_frames_without_markers_wait_for_data(finger, recording):
 
 def test_gate_threshold_is_the_chi_square_quantile(finger):
     assert JerkEKF(finger, gate_probability=0.99).gate == pytest.approx(chi2.ppf(0.99, 3))
-
-
-def test_maximum_likelihood_tuning_follows_the_speed_of_the_motion(finger):
-    from artic_est.tracking.recording import tune_jerk_psd
-
-    slow, slow_truth = simulate(finger, seconds=5.0, rate=480.0, occlusion=0.1, seed=8, speed=1.0)
-    fast, _ = simulate(finger, seconds=5.0, rate=480.0, occlusion=0.1, seed=8, speed=3.0)
-    tuned_slow, scale_slow = tune_jerk_psd(finger, slow, iterations=8)
-    _, scale_fast = tune_jerk_psd(finger, fast, iterations=8)
-    assert scale_fast > 10 * scale_slow
-    default_rmse, _ = _scores(finger, filter_recording(finger, slow)[0], slow_truth)
-    tuned_rmse, coverage = _scores(tuned_slow, filter_recording(tuned_slow, slow)[0], slow_truth)
-    assert np.mean(tuned_rmse) < np.mean(default_rmse)
-    assert np.all((coverage >= 0.85) & (coverage <= 0.99)), coverage
-
-
-def test_rts_step_kernel_equals_the_textbook_smoother_step():
-    from artic_est.kernels import rts_step
-
-    rng = np.random.default_rng(9)
-    nv, dt = 3, 0.002
-    psd = rng.uniform(10.0, 1e3, nv)
-    cov_f = _random_spd(rng, 3 * nv) * 1e-3
-    f = transition_matrix(dt, nv)
-    _, qn = jerk_transition(dt)
-    cov_p = f @ cov_f @ f.T + np.kron(qn, np.diag(psd))
-    cov_s_next = cov_p * 0.5
-    delta = rng.normal(size=3 * nv) * 1e-2
-    gain = cov_f @ f.T @ np.linalg.inv(cov_p)
-    correction, cov_s = rts_step(cov_f, cov_s_next, delta, dt, psd)  # P_p = F P_f F' + Q, the model's own
-    assert_close(correction, gain @ delta, atol=1e-12)
-    assert_close(cov_s, cov_f + gain @ (cov_s_next - cov_p) @ gain.T, atol=1e-12)

@@ -1,4 +1,4 @@
-"""Unlabelled markers labelled by the filter: the cost kernel, the start search, shuffled points, strays and swaps."""
+"""Unlabelled markers labelled by the filter: shuffled points, strays and swaps, a recording in any column order, the real glove."""
 
 from __future__ import annotations
 
@@ -7,16 +7,13 @@ import pytest
 
 from artic_est.body.model import MarkerModel
 from artic_est.errors import TrackingError
-from artic_est.kernels import FORBIDDEN, assignment_costs
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
 from artic_est.tracking.ekf import JerkEKF
-from artic_est.tracking.label_search import match_points, search_assignment
 from artic_est.tracking.labelling import LabellingFilter, label_recording
 
-from conftest import CHAIN_FLOATING, INDEX_FINGER, ROOT, assert_close
-
-HAND = ROOT / "plugins" / "hand" / "model.yaml"
+from conftest import INDEX_FINGER, ROOT
+from tracks import shuffled
 
 
 @pytest.fixture(scope="module")
@@ -24,47 +21,9 @@ def finger() -> MarkerModel:
     return MarkerModel.from_yaml(INDEX_FINGER)
 
 
-def shuffled(frame: np.ndarray, rng: np.random.Generator, strays: int = 0, spread_m: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
-    """The frame's visible points shuffled, with strays near them: (points (K, 3), true marker per point, -1 = stray)."""
-    seen = np.flatnonzero(~np.isnan(frame[:, 0]))
-    lo, hi = np.nanmin(frame, axis=0) - spread_m, np.nanmax(frame, axis=0) + spread_m
-    points = np.vstack([frame[seen], rng.uniform(lo, hi, (strays, 3))])
-    owner = np.concatenate([seen, np.full(strays, -1)])
-    order = rng.permutation(len(points))
-    return points[order], owner[order]
-
-
 def joint_rmse(model: MarkerModel, qs: np.ndarray, truth_q: np.ndarray) -> np.ndarray:
     errors = np.array([model.difference(t, q) for t, q in zip(truth_q, qs)])
     return np.sqrt(np.mean(errors**2, axis=0))
-
-
-def test_costs_are_the_mahalanobis_distances_to_the_prediction(finger: MarkerModel) -> None:
-    rng = np.random.default_rng(0)
-    data, _ = simulate(finger, seconds=0.2, rate=480, noise=0.003, seed=0)
-    ekf = JerkEKF(finger)
-    for t, frame in data:
-        ekf.step(t, frame)
-    t = float(data.times[-1]) + 1 / 480
-    positions, jac, cov = ekf.predicted_markers(t)
-    points = positions[[2, 0, 5]] + rng.normal(0, 0.004, (3, 3))
-    points = np.vstack([points, [[np.nan] * 3]])
-    costs = np.empty((finger.n_markers, len(points) + finger.n_markers))
-    assert assignment_costs(cov, jac, positions, ekf.variance, points, ekf.gate, costs) == 3
-    for i in range(finger.n_markers):
-        s = jac[i] @ cov[: finger.nv, : finger.nv] @ jac[i].T + ekf.variance[i] * np.eye(3)
-        for k in range(3):
-            r = points[k] - positions[i]
-            d2 = r @ np.linalg.solve(s, r)
-            assert costs[i, k] == (pytest.approx(d2, rel=1e-9) if d2 <= ekf.gate else FORBIDDEN)
-        assert costs[i, 3] == FORBIDDEN  # the NaN point
-        assert costs[i, 4 + i] == pytest.approx(ekf.gate)
-    frame, marker_point, n = match_points(costs, points)
-    assert list(marker_point[[2, 0, 5]]) == [0, 1, 2] and n == 3
-    assert_close(frame[[2, 0, 5]], points[:3])
-    assert np.isnan(frame[[1, 3, 4, 6]]).all()
-    points[1, 2] = np.inf
-    assert assignment_costs(cov, jac, positions, ekf.variance, points, ekf.gate, costs) == -1
 
 
 def test_shuffled_points_with_strays_track_as_well_as_labels(finger: MarkerModel) -> None:
@@ -112,24 +71,6 @@ def test_a_label_swap_becomes_a_re_match(finger: MarkerModel) -> None:
     seen = ~np.isnan(clean[:, :, 0]) & ~np.isnan(relabelled.markers[:, :, 0])
     assert np.mean(np.all(relabelled.markers[seen] == clean[seen], axis=1)) > 0.99
     assert np.max(joint_rmse(finger, qs, truth.q)) < np.max(joint_rmse(finger, plain_q, truth.q))
-
-
-@pytest.mark.parametrize(("config", "margin", "trials"), [(CHAIN_FLOATING, 0.1, 3), (HAND, 0.3, 2)], ids=["chain_floating", "hand"])
-def test_the_start_search_labels_a_floating_body_in_any_pose(config, margin: float, trials: int) -> None:
-    model = MarkerModel.from_yaml(config)
-    rng = np.random.default_rng(5)
-    for trial in range(trials):
-        q = model.random_configuration(rng, margin=margin)
-        q[:3] += rng.uniform(-0.3, 0.3, 3)
-        turn = rng.normal(size=4)
-        q[3:7] = turn / np.linalg.norm(turn)
-        frame = model.positions(q) + rng.normal(0, 0.001, (model.n_markers, 3))
-        points, owner = shuffled(frame, rng, strays=1, spread_m=0.05)
-        found = search_assignment(model, points, seed=trial)
-        marker_point = found.marker_point
-        seen = marker_point >= 0
-        right = owner[marker_point[seen]] == np.flatnonzero(seen)
-        assert np.count_nonzero(right) >= model.n_markers - 1  # a stray within the noise of a marker may take its place
 
 
 def test_unlabelled_recording_in_any_column_order_is_labelled(finger: MarkerModel) -> None:

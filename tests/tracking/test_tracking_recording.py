@@ -1,0 +1,53 @@
+"""A whole recording through the filter: the output grid at the prediction rate, its rows' covariance, the jerk model tuned."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from artic_est.body.model import MarkerModel
+from artic_est.sources.sim import simulate
+from artic_est.tracking.recording import filter_recording
+
+from conftest import INDEX_FINGER, assert_close
+from tracks import scores
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+@pytest.fixture(scope="module")
+def recording(finger):
+    return simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=3)
+
+
+def test_output_grid_at_the_prediction_rate(finger, recording):
+    data, truth = recording
+    track, _ = filter_recording(finger, data, output_hz=1000.0)
+    assert_close(np.diff(track.time), np.full(len(track) - 1, 1e-3), atol=1e-9)
+    rmse, _ = scores(finger, track, truth)
+    assert np.all(rmse < np.radians([2.0, 2.0, 5.0, 9.0]))
+
+
+def test_a_tracks_grid_rows_have_their_predicted_covariance(finger, recording):
+    """Regression: rows predicted between frames took the last update's covariance (q_std the prediction's)."""
+    data, _ = recording
+    track, ekf = filter_recording(finger, data.head(1.0), output_hz=1000.0)
+    assert_close(np.sqrt(np.einsum("kii->ki", track.q_cov)), track.q_std, rtol=1e-12)
+    assert track.log_likelihood == ekf.log_likelihood != 0.0
+
+
+def test_maximum_likelihood_tuning_follows_the_speed_of_the_motion(finger):
+    from artic_est.tracking.recording import tune_jerk_psd
+
+    slow, slow_truth = simulate(finger, seconds=5.0, rate=480.0, occlusion=0.1, seed=8, speed=1.0)
+    fast, _ = simulate(finger, seconds=5.0, rate=480.0, occlusion=0.1, seed=8, speed=3.0)
+    tuned_slow, scale_slow = tune_jerk_psd(finger, slow, iterations=8)
+    _, scale_fast = tune_jerk_psd(finger, fast, iterations=8)
+    assert scale_fast > 10 * scale_slow
+    default_rmse, _ = scores(finger, filter_recording(finger, slow)[0], slow_truth)
+    tuned_rmse, coverage = scores(tuned_slow, filter_recording(tuned_slow, slow)[0], slow_truth)
+    assert np.mean(tuned_rmse) < np.mean(default_rmse)
+    assert np.all((coverage >= 0.85) & (coverage <= 0.99)), coverage
