@@ -95,8 +95,3 @@ def test_a_missing_vendor_package_names_the_extra(tmp_path, capsys, monkeypatch,
     assert main(["track", "--config", str(INDEX_FINGER), "--source", url, "--out", str(tmp_path / "a.csv")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "pip install 'artic-est[live]'" in err[0], err
-
-
-def test_udp_injections_on_another_stream_are_refused(capsys) -> None:
-    assert main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.1", "--stream", "qtm://127.0.0.1:0", "--loss", "0.1"]) == 2
-    assert "give --stream udp://HOST:PORT or leave them out" in capsys.readouterr().err

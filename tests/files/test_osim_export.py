@@ -3,13 +3,11 @@
 (a) OpenSim loads the file, and a .mot we write, set on its coordinates by column name, puts its
 markers where `MarkerModel.positions` does; (b) OpenSim's InverseKinematicsTool on the exported
 model recovers simulated angles exactly without noise, and with noise agrees with our filter within
-what the two estimates' own uncertainties explain; (c) bad paths are refused before any work, and a
-calibrated YAML exports its calibrated values.
+what the two estimates' own uncertainties explain; (c) a calibrated YAML exports its calibrated values (the
+command's refusals: tests/cli/test_export.py).
 """
 
 from __future__ import annotations
-
-import sys
 
 import numpy as np
 import pytest
@@ -246,37 +244,7 @@ def test_opensim_ik_and_our_filter_agree_within_what_the_noise_explains(tmp_path
         assert apart <= 1.5 * explained, f"{name}: OpenSim's and ours {apart * scale:.3f} {what} apart, {explained * scale:.3f} explained"
 
 
-# (c) the command: paths, errors, a calibrated YAML --------------------------------------------------
-
-
-def one_error_line(capsys) -> str:
-    captured = capsys.readouterr()
-    lines = captured.err.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("error:"), captured.err
-    return lines[0]
-
-
-@pytest.mark.parametrize("case", ["extension", "no_folder", "a_folder", "not_writable"])
-def test_bad_osim_paths_are_refused_before_any_work(tmp_path, capsys, monkeypatch, case):
-    target = {"extension": tmp_path / "model.xml", "no_folder": tmp_path / "missing" / "model.osim",
-              "a_folder": tmp_path / "folder.osim", "not_writable": tmp_path / "model.osim"}[case]
-    if case == "a_folder":
-        target.mkdir()
-    if case == "not_writable":  # root may write anywhere: the permission is what the check asks for
-        monkeypatch.setattr("artic_est.files.osim_export.os.access", lambda path, mode: False)
-    # the config does not exist: an error about it would mean the model was read before the path was checked
-    assert main(["export", "--config", str(tmp_path / "absent.yaml"), "--osim", str(target)]) == 2
-    line = one_error_line(capsys)
-    assert "absent.yaml" not in line and str(target) in line
-    assert {"extension": ".osim", "no_folder": "does not exist", "a_folder": "folder", "not_writable": "not writable"}[case] in line
-    assert sorted(p.name for p in tmp_path.iterdir()) == (["folder.osim"] if case == "a_folder" else [])
-
-
-def test_missing_opensim_is_one_line_naming_pip_install(tmp_path, capsys, monkeypatch):
-    monkeypatch.setitem(sys.modules, "opensim", None)  # `import opensim` raises ImportError
-    assert main(["export", "--plugin", "index_finger", "--osim", str(tmp_path / "model.osim")]) == 2
-    assert "pip install opensim" in one_error_line(capsys)
-    assert list(tmp_path.iterdir()) == []
+# (c) a calibrated YAML --------------------------------------------------------------------------
 
 
 def test_export_of_a_calibrated_yaml_carries_the_calibrated_lengths_offsets_and_base(tmp_path, capsys, opensim):
@@ -312,14 +280,3 @@ def test_export_of_a_calibrated_yaml_carries_the_calibrated_lengths_offsets_and_
     osim_model.realizePosition(state)
     assert_close(marker_positions(osim_model, state, calibrated.marker_names), calibrated.positions(q), atol=1e-9)
     assert not np.allclose(calibrated.positions(q), model.positions(q), atol=1e-3)  # the default model's differ
-
-
-
-def test_a_name_opensim_refuses_is_one_line_naming_it(tmp_path, capsys, opensim):
-    config = tmp_path / "odd.yaml"
-    markers = "  'tip/1': {link: c, offset: [0.01, 0, 0]}\n  r1: {}\n  a1: {}\n"
-    config.write_text(f"urdf: {CHAIN.parent / 'chain.urdf'}\nmarkers:\n{markers}")
-    assert main(["export", "--config", str(config), "--osim", str(tmp_path / "odd.osim")]) == 2
-    line = one_error_line(capsys)
-    assert "marker 'tip/1'" in line and "rename" in line
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["odd.yaml"]
