@@ -63,3 +63,27 @@ def test_sigint_exits_130_and_leaves_no_partial_file(tmp_path):
     by_trial = statuses(out)
     assert {name for name, status in by_trial.items() if status == "ok (up to date)"} == finished and len(by_trial) == 8
     assert all(mtimes(out)[f"{name}.{ext}"] == made[f"{name}.{ext}"] for name in finished for ext in ("csv", "log"))
+
+
+@pytest.mark.parametrize("jobs", [1, 2], ids=["in-process", "loky"])
+def test_workers_map_yields_every_tasks_index_and_result(jobs):
+    from artic_est.batch.parallel import Workers
+
+    tasks = list(range(7))
+    with Workers(jobs, "loky", None) as workers:
+        results = list(workers.map(pow, tasks, 3))  # pow(task, 3): a function any process can import
+        assert list(workers.map(pow, [], 3)) == []
+        with pytest.raises(ZeroDivisionError):  # a task's error reaches the caller
+            list(workers.map(divmod, [1, 2], 0))
+    assert sorted(results) == [(i, i**3) for i in tasks]
+    if jobs == 1:
+        assert results == [(i, i**3) for i in tasks]  # in process: in order
+
+
+def test_leaving_the_workers_closes_a_map_still_running():
+    from artic_est.batch.parallel import Workers
+
+    with Workers(1, "loky", None) as workers:
+        running = workers.map(pow, [1, 2, 3], 2)
+        assert next(running) == (0, 1)
+    assert workers.running == [] and list(running) == []  # closed: the rest never run

@@ -1,7 +1,8 @@
-"""What a batch reports: a one-page figure per ok trial, a log per trial, the progress bar on a terminal."""
+"""What a batch reports: the summary CSV, a log per trial read back by a re-run, a one-page figure per ok trial, the progress bar."""
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -10,7 +11,7 @@ import pytest
 from artic_est.body.model import MarkerModel
 from artic_est.cli import main
 
-from batch_trials import FINGER, record_trials, statuses
+from batch_trials import FINGER, record_trials, statuses, summary
 from conftest import INDEX_FINGER
 
 
@@ -88,3 +89,38 @@ def test_the_progress_bar_counts_trials_on_a_terminal_only():
     with ProgressBar(2, stream=quiet) as bar:
         bar.trial(TrialResult("a", "ok", 1.0))
     assert quiet.getvalue() == ""
+
+
+def test_the_summary_csv_has_a_row_per_trial_and_blanks_where_a_number_is_unknown(tmp_path):
+    from artic_est.batch.report import TrialResult, write_summary
+
+    results = [TrialResult("t0", "ok", 1.23456, 360, 1.0123456789, 6.5, {"m1": 0.0031234567, "m2": math.nan}),
+               TrialResult("broken", "broken.c3d: not a C3D file", 0.01)]
+    write_summary(tmp_path / "summary.csv", results, ["m1", "m2", "m3"])
+    rows = summary(tmp_path)
+    assert list(rows[0]) == ["trial", "status", "frames", "seconds", "nis_mean", "markers_used", "rms_m1", "rms_m2", "rms_m3"]
+    assert rows[0] == {"trial": "t0", "status": "ok", "frames": "360", "seconds": "1.235", "nis_mean": "1.01235", "markers_used": "6.5",
+                       "rms_m1": "0.00312346", "rms_m2": "", "rms_m3": ""}  # 6 significant digits; NaN or no marker: blank
+    assert rows[1] == {"trial": "broken", "status": "broken.c3d: not a C3D file", "frames": "", "seconds": "0.010", "nis_mean": "",
+                       "markers_used": "", "rms_m1": "", "rms_m2": "", "rms_m3": ""}
+    assert [p.name for p in tmp_path.iterdir()] == ["summary.csv"]  # no temporary left
+
+
+def test_a_log_reads_back_its_settings_row_and_calibration_section(tmp_path):
+    from artic_est.batch.report import KEPT, TrialResult, read_log, write_log
+
+    printed = ("== tracking t0.c3d on m.yaml", "jerk_psd x 1.5")
+    result = TrialResult("t0", "ok", 2.5, 360, 0.98, 6.9, {"m1": 0.003, "m2": math.nan}, log=printed)
+    section = ("== calibration on static.c3d (m.yaml) -> calibration.yaml: ok (1.0 s)", "parameter  initial  calibrated",
+               "copied to t0.calib.yaml")
+    path = str(tmp_path / "t0.log")
+    write_log(path, {"smooth": True, "markers": "t0.c3d"}, section, result)
+    record = read_log(path, "t0")
+    assert record is not None and record.settings == {"markers": "t0.c3d", "smooth": True}
+    assert record.result.to_json() == result.to_json() and record.result.trial == "t0"
+    assert record.result.rms_m["m1"] == 0.003 and math.isnan(record.result.rms_m["m2"])  # NaN written as null, read back as NaN
+    assert record.calibration == section
+    assert record.kept() == (section[0], KEPT, section[1])  # for another trial: marked kept, without the copy line
+    text = (tmp_path / "t0.log").read_text()
+    (tmp_path / "cut.log").write_text(text[: text.rindex("result: ")])  # a log cut short: not a record
+    assert read_log(str(tmp_path / "cut.log"), "t0") is None and read_log(str(tmp_path / "absent.log"), "t0") is None
