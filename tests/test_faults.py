@@ -1,7 +1,7 @@
 """Fault injection: what the filter and the smoother survive (gaps, limits, outliers, swaps, fast motion, a real recording).
 
 What the readers and the CLI refuse up front is tested beside them (sources/test_files, sources/test_c3d,
-sources/test_c3d_layout, sources/test_udp, sources/test_sequence, test_track_cli); the README's "What it refuses,
+sources/test_c3d_layout, sources/test_udp, sources/test_sequence, cli/test_track); the README's "What it refuses,
 and what it survives" lists every case.
 """
 
