@@ -74,9 +74,10 @@ def test_track_unlabelled_points_from_a_simulated_motive(tmp_path, finger: Marke
     [
         (["--source", "tcp://127.0.0.1:5000"], "--source: 'tcp://127.0.0.1:5000' is not a live address"),
         (["--source", "udp://127.0.0.1:0", "--publish", "qtm://127.0.0.1"], "--publish: 'qtm://127.0.0.1' is not a live address"),
-        (["--source", "qtm://127.0.0.1:1"], "no QTM answered"),
-        (["--source", "lsl://nam=x"], "write lsl://name=NAME or lsl://type=TYPE"),
-        (["--source", "natnet://127.0.0.1:1:2"], "is not a NatNet address"),
+        (["--source", "qtm://127.0.0.1:1"], "--source qtm://127.0.0.1:1: no QTM answered"),
+        (["--source", "lsl://nam=x"], "--source: 'lsl://nam=x' is not an LSL stream; write lsl://name=NAME or lsl://type=TYPE"),
+        (["--source", "natnet://127.0.0.1:1:2"], "--source: 'natnet://127.0.0.1:1:2' is not a NatNet address"),
+        (["--source", "udp://127.0.0.1:0", "--publish", "udp://127.0.0.1:99999"], "--publish: 'udp://127.0.0.1:99999' is not a UDP"),
         (["--source", "udp://127.0.0.1:0", "--resolve-timeout", "0"], "--resolve-timeout: 0.0 is not a duration > 0"),
         (["--publish", "udp://127.0.0.1:9"], "--publish and --seconds need --source URL"),
     ],

@@ -168,6 +168,7 @@ def test_a_truncated_export_is_refused_by_track_unless_allowed(tmp_path, capsys)
     assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(cut), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "NumFrames is 50 but the file has 40 rows: it looks truncated" in err[0], err
+    assert err[0].endswith("export it again, or pass --allow-truncated to read the 40 rows")
     assert not out.exists()
     assert main(["track", "--config", str(INDEX_FINGER), "--markers", str(cut), "--out", str(out), "--allow-truncated"]) == 0
     assert len(_rows(out)) == 40
@@ -190,3 +191,23 @@ def test_bad_outputs_are_refused_before_any_work(tmp_path, capsys, monkeypatch, 
     err = capsys.readouterr().err.strip()
     assert code == 2 and fragment in err and "\n" not in err
     assert not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("message", "worded"),
+    [
+        ("url udp://h:1: cannot listen", "--source udp://h:1: cannot listen"),
+        ("swaps: 1 marker; give `swaps=0`", "--swaps: 1 marker; give --swaps 0"),
+        ("f.trc: truncated; pass `allow_truncated` to read it", "f.trc: truncated; pass --allow-truncated to read it"),
+        ("urls: `order=model` or `url`", "urls: `order=model` or --source"),
+    ],
+)
+def test_flag_names_words_a_library_error_with_the_flags(message, worded):
+    """The commands' re-wording (cli.common.flag_names): an argument leading or in backquotes, alone or `name=value`."""
+    from artic_est.cli.common import flag_names
+    from artic_est.errors import MarkerDataError
+
+    flags = {"url": "--source", "swaps": "--swaps", "allow_truncated": "--allow-truncated"}
+    with pytest.raises(MarkerDataError) as error, flag_names(flags):
+        raise MarkerDataError(message)
+    assert str(error.value) == worded

@@ -25,5 +25,5 @@ def plugin_config_path(name: str) -> Path:
     """`plugins/<name>/model.yaml`, or ConfigError listing the plugins."""
     path = _plugin_dir() / name / "model.yaml"
     if not path.is_file():
-        raise ConfigError(f"--plugin: '{name}' is not a plugin; valid plugins: {plugin_names()}")
+        raise ConfigError(f"name: '{name}' is not a plugin; valid plugins: {plugin_names()}")
     return path

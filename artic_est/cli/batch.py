@@ -8,7 +8,7 @@ import sys
 
 from ..errors import ArticError
 from .calibrate import DEFAULT_CALIBRATION_S, frame_count
-from .common import TUNE_SECONDS, add_model_arguments, command, flag_names
+from .common import TUNE_SECONDS, add_model_arguments, command, flag_names, plugin_path
 
 FLAGS = {"out_dir": "--out-dir", "jobs": "--jobs", "backend": "--backend", "scheduler": "--scheduler", "calibrate": "--calibrate",
          "calibrate_on": "--calibrate-on", "frames": "--frames", "robust": "--robust", "output_hz": "--output-hz", "ext": "--format",
@@ -60,13 +60,12 @@ def _run_batch(args: argparse.Namespace) -> int:
     from ..batch.manifest import glob_trials, read_manifest
     from ..batch.plan import Options, parse_jobs, run_batch
     from ..batch.report import UP_TO_DATE, ProgressBar
-    from ..body.model import plugin_config_path
     from ..kernels import compiled
 
     jobs = parse_jobs(args.jobs)
     if args.output_hz is not None and not args.output_hz > 0:
         raise ArticError(f"--output-hz: {args.output_hz} is not a positive rate in Hz; give e.g. 1000")
-    model = args.config or args.urdf or (str(plugin_config_path(args.plugin)) if args.plugin else None)
+    model = args.config or args.urdf or (str(plugin_path(args.plugin)) if args.plugin else None)
     if args.manifest:
         trials = read_manifest(args.manifest, model)
     elif model is None:

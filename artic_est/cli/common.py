@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 from ..errors import ArticError
 
 if TYPE_CHECKING:  # the heavy modules load in the commands that use them: --help stays fast
+    from pathlib import Path
+
     from ..body.model import MarkerModel
 
 Arguments = Callable[[argparse.ArgumentParser], None]
@@ -57,28 +59,46 @@ def flag_names(flags: Mapping[str, str]) -> Iterator[None]:
     """Inside, a library error that names an argument in `flags` is re-raised naming its flag instead (same type, one line).
 
     The library names an argument at the start of its message ("out_dir /x: ...", "jobs: ...") or
-    in backquotes anywhere ("give `calibrate` too"): {"out_dir": "--out-dir", "calibrate":
-    "--calibrate"} makes them "--out-dir /x: ..." and "give --calibrate too".
+    in backquotes anywhere, alone or with a value ("give `calibrate` too", "give `swaps=0`"):
+    {"out_dir": "--out-dir", "calibrate": "--calibrate", "swaps": "--swaps"} makes them
+    "--out-dir /x: ...", "give --calibrate too" and "give --swaps 0".
     """
     try:
         yield
     except ArticError as error:
         text = str(error)
-        worded = re.sub(r"`(\w+)`|^(\w+)(?=[: ])", lambda m: flags.get(m.group(1) or m.group(2), m.group(0)), text)
+        worded = re.sub(r"`(\w+)(?:=(\w+))?`|^(\w+)(?=[: ])", lambda m: _flag(m, flags), text)
         if worded == text:
             raise
         raise type(error)(worded) from None
 
 
+def _flag(match: re.Match[str], flags: Mapping[str, str]) -> str:
+    """flag_names' replacement of one argument `name`, `name=value` or leading name: its flag (and value), or as it was."""
+    name, value, leading = match.groups()
+    flag = flags.get(name or leading)
+    if flag is None:
+        return match.group(0)
+    return f"{flag} {value}" if value else flag
+
+
 def load_model(args: argparse.Namespace) -> MarkerModel:
     """The model the --config / --urdf / --plugin flags name."""
-    from ..body.model import MarkerModel, plugin_config_path
+    from ..body.model import MarkerModel
 
     if getattr(args, "config", None):
         return MarkerModel.from_yaml(args.config)
     if getattr(args, "urdf", None):
         return MarkerModel.from_urdf(args.urdf)
-    return MarkerModel.from_yaml(plugin_config_path(args.plugin))
+    return MarkerModel.from_yaml(plugin_path(args.plugin))
+
+
+def plugin_path(name: str) -> Path:
+    """The config YAML of the reference plugin --plugin names (an unknown name: an error naming --plugin)."""
+    from ..body.plugins import plugin_config_path
+
+    with flag_names({"name": "--plugin"}):
+        return plugin_config_path(name)
 
 
 TUNE_SECONDS = 20.0  # of a recording, what the motion model is tuned on (track, batch, --unlabelled) [s]
@@ -116,7 +136,8 @@ def read_recording(args: argparse.Namespace, model: MarkerModel):
     from ..sources.files import check_scale, check_visible, read_markers
 
     unlabelled = getattr(args, "unlabelled", False)
-    data = read_markers(args.markers, names=None if unlabelled else model.marker_names, allow_truncated=args.allow_truncated)
+    with flag_names({"allow_truncated": "--allow-truncated"}):
+        data = read_markers(args.markers, names=None if unlabelled else model.marker_names, allow_truncated=args.allow_truncated)
     check_visible(data, args.markers)
     check_scale(data, model.size_m, args.markers)
     return labelled(model, data, args.relabel) if unlabelled or args.relabel else data

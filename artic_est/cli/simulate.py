@@ -6,7 +6,7 @@ import argparse
 import os
 
 from ..errors import ArticError
-from .common import StopOnSignals, add_model_arguments, command, load_model
+from .common import StopOnSignals, add_model_arguments, command, flag_names, load_model
 
 
 def _simulate_arguments(parser: argparse.ArgumentParser) -> None:
@@ -35,7 +35,8 @@ def run_simulate(args: argparse.Namespace) -> int:
     model = load_model(args)
     names = ("seconds", "rate", "noise", "occlusion", "bursts", "burst_s", "outliers", "swaps", "speed", "seed")
     settings = {name: getattr(args, name) for name in names}
-    data, truth = simulate(model, **settings)
+    with flag_names({name: "--" + name.replace("_", "-") for name in names}):
+        data, truth = simulate(model, **settings)
     if args.stream:
         return run_stream(args, data)
     truth_file = truth_path(args.out)
@@ -77,7 +78,7 @@ def run_stream(args: argparse.Namespace, data) -> int:
     stop = threading.Event()
     print(f"streaming {len(data)} frames at {data.rate:g} Hz to {args.stream}" + (f" ({args.format})" if udp else ""), flush=True)
     options = {"fmt": args.format, "loss": args.loss, "garbage": args.garbage, "seed": args.seed} if udp else {}
-    with StopOnSignals(stop):
+    with StopOnSignals(stop), flag_names({"url": "--stream", "loss": "--loss", "garbage": "--garbage"}):
         said = serve_recording(args.stream, data, stop, lambda url: print(f"listening on {url}", flush=True), **options)
     print(said)
     return 0

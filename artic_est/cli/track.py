@@ -26,6 +26,8 @@ from .common import (
 )
 
 CONFIG_RATE = object()  # `--output-hz` given without a value: the config's rates.predict_hz
+SOURCE_FLAGS = {"url": "--source", "resolve_timeout": "--resolve-timeout", "order": "--lsl-order", "unlabelled": "--unlabelled"}
+"""The names a live source's errors give its arguments (`sources.live.open_source`, LslSource's `order`) -> track's flags."""
 
 if TYPE_CHECKING:  # the heavy modules load in the commands that use them: --help stays fast
     import numpy as np
@@ -252,13 +254,14 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     consider = model.param_covariance is not None and bool(args.consider)
     ekf = make_filter(model, consider=consider, refine=args.refine)
     unlabelled = args.unlabelled
-    with StopOnSignals(stop), open_source(
+    with StopOnSignals(stop), flag_names(SOURCE_FLAGS), open_source(
         args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop, unlabelled=unlabelled,
         resolve_timeout=args.resolve_timeout, lsl_order=args.lsl_order,
     ) as source:  # fmt: skip
         kind = args.source.partition("://")[0]
         with Viewers(args, model) as viewers:
-            publisher = open_publisher(args.publish, model, rate=source.rate) if args.publish else None
+            with flag_names({"url": "--publish"}):
+                publisher = open_publisher(args.publish, model, rate=source.rate) if args.publish else None
             lsl_times = kind == "lsl" or not (args.publish or "").startswith("lsl://")  # else the sender's clock, moved to LSL's
             view = viewers.view
 

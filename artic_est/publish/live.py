@@ -29,7 +29,7 @@ class Publisher(Protocol):
 
 def open_publisher(url: str, model: MarkerModel, rate: float = 0.0, time_offset: float = 0.0) -> Publisher:
     """The estimate publisher at url (one of `PUBLISHERS`); `rate` and `time_offset` [s] are LSL's (see LslPublisher)."""
-    if scheme(url, "--publish", PUBLISHERS) == "udp":
+    if scheme(url, "url", PUBLISHERS) == "udp":
         from .udp import UdpPublisher
 
         return UdpPublisher(url, model.nq, model.nv)

@@ -100,12 +100,12 @@ class LslPublisher:
     """
 
     def __init__(self, url: str, model: MarkerModel, rate: float = 0.0, time_offset: float = 0.0, source_id: str | None = None) -> None:
-        key, name = parse_lsl_url(url, "--publish")
+        key, name = parse_lsl_url(url)
         if key != "name":
-            raise MarkerDataError(f"--publish: {url!r} names no stream; write lsl://name=NAME")
+            raise MarkerDataError(f"url: {url!r} names no stream; write lsl://name=NAME")
         if not (math.isfinite(rate) and rate >= 0):
-            raise MarkerDataError(f"--publish: rate {rate!r} Hz is not >= 0; give the source's rate, or 0 for irregular")
-        pylsl = _import_pylsl("--publish", url)
+            raise MarkerDataError(f"rate: {rate!r} Hz is not >= 0; give the source's rate, or 0 for irregular")
+        pylsl = _import_pylsl(url)
         names, units, types, index = _estimate_table(model)
         expected = estimate_channel_names(model)
         if names != expected:  # a guard: the table above must follow angle_columns

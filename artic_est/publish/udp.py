@@ -73,7 +73,7 @@ class UdpPublisher:
 
     def __init__(self, url: str, nq: int, nv: int) -> None:
         self.url = url
-        self._address = parse_udp_url(url, "--publish")
+        self._address = parse_udp_url(url)
         self._socket = socket.socket(socket.AF_INET6 if ":" in self._address[0] else socket.AF_INET, socket.SOCK_DGRAM)
         self._socket.setblocking(False)
         self.nq, self.nv = nq, nv

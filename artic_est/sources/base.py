@@ -78,7 +78,7 @@ def label_columns(
     Args:
         found: The source's labels, in its column order.
         names: The model's marker names.
-        where: The file or flag, first in every message.
+        where: The file or URL (e.g. "url udp://..."), first in every message.
         holder: What holds the labels, for the error ("file", "stream", "QTM").
         fix: The error's advice.
     """
@@ -212,7 +212,7 @@ def check_frame_count(source: str, key: str, announced: str | None, rows: int, a
     if expected > rows and not allow_truncated:
         raise MarkerDataError(
             f"{source}: {key} is {expected} but the file has {rows} rows: it looks truncated; "
-            f"export it again, or pass --allow-truncated to read the {rows} rows"
+            f"export it again, or pass `allow_truncated` to read the {rows} rows"
         )
     print(f"warning: {source}: {key} is {expected} but the file has {rows} rows", file=sys.stderr)
 

@@ -70,7 +70,7 @@ def open_source(
         resolve_timeout: lsl:// only: how long to look for the stream [s].
         lsl_order: lsl:// only: "model" takes a stream without channel metadata in model order.
     """
-    kind = scheme(url, "--source", SOURCES)
+    kind = scheme(url, "url", SOURCES)
     common: dict[str, Any] = {"timeout": timeout, "seconds": seconds, "stop": stop, "unlabelled": unlabelled}
     if kind == "udp":
         from .udp import UdpSource
@@ -98,7 +98,7 @@ def serve_recording(
     `udp_sender.stream_markers`); lsl:// opens an outlet; qtm:// and natnet:// serve it as a simulated
     QTM or Motive that a client connects to (`on_listening(url)` once it listens).
     """
-    kind = scheme(url, "--stream", SOURCES)
+    kind = scheme(url, "url", SOURCES)
     if kind == "udp":
         from .udp_sender import stream_markers
 

@@ -58,24 +58,24 @@ CORRECTION_REFRESH_S = 1.0
 URL_FORM = "lsl://name=NAME or lsl://type=TYPE, e.g. lsl://name=Qualisys"
 
 
-def parse_lsl_url(url: str, what: str = "--source") -> tuple[str, str]:
+def parse_lsl_url(url: str) -> tuple[str, str]:
     """(key, value) of 'lsl://name=NAME' or 'lsl://type=TYPE', or a one-line MarkerDataError."""
     prefix = "lsl://"
     key, sep, value = url[len(prefix) :].partition("=") if url.startswith(prefix) else ("", "", "")
     if key not in ("name", "type") or not sep or not value:
-        raise MarkerDataError(f"{what}: {url!r} is not an LSL stream; write {URL_FORM}")
+        raise MarkerDataError(f"url: {url!r} is not an LSL stream; write {URL_FORM}")
     return key, value
 
 
-def _import_pylsl(what: str, url: str) -> ModuleType:
+def _import_pylsl(url: str) -> ModuleType:
     """pylsl, or a one-line MarkerDataError when it or its liblsl is missing."""
     try:
         import pylsl
     except ImportError:
-        raise MarkerDataError(f"{what} {url}: needs the pylsl package; pip install 'artic-est[live]'") from None
+        raise MarkerDataError(f"url {url}: needs the pylsl package; pip install 'artic-est[live]'") from None
     except (RuntimeError, OSError) as error:  # pylsl is there but cannot load liblsl
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise MarkerDataError(f"{what} {url}: needs the pylsl package with its liblsl ({reason}); pip install 'artic-est[live]'") from None
+        raise MarkerDataError(f"url {url}: needs the pylsl package with its liblsl ({reason}); pip install 'artic-est[live]'") from None
     return pylsl
 
 
@@ -178,14 +178,13 @@ class LslSource:
         order: str = "xml",
         unlabelled: bool = False,
     ) -> None:
-        what = "--source"
-        key, value = parse_lsl_url(url, what)
+        key, value = parse_lsl_url(url)
         check_idle_timeout(timeout)
         if not resolve_timeout > 0:
-            raise MarkerDataError(f"--resolve-timeout: {resolve_timeout} s is not > 0; give how long to look for the stream in s")
+            raise MarkerDataError(f"resolve_timeout: {resolve_timeout} s is not > 0; give how long to look for the stream in s")
         if order not in ("xml", "model"):
-            raise MarkerDataError(f"--lsl-order: {order!r} is not a channel order; write xml or model")
-        pylsl = _import_pylsl(what, url)
+            raise MarkerDataError(f"order: {order!r} is not a channel order; write xml or model")
+        pylsl = _import_pylsl(url)
         self._pylsl = pylsl
         self.url = url
         self.labels: tuple[str, ...] = tuple(labels)
@@ -195,7 +194,7 @@ class LslSource:
         self.stop = stop if stop is not None else threading.Event()
         self.counts = LslCounts()
         self.last_receive_s = math.nan
-        where = f"{what} {url}"
+        where = f"url {url}"
 
         found = _resolve(pylsl, key, value, float(resolve_timeout), self.stop)
         if not found and self.stop.is_set():
@@ -203,7 +202,7 @@ class LslSource:
         if not found:
             raise MarkerDataError(
                 f"{where}: no LSL stream with {key}={value} found in {resolve_timeout:g} s; "
-                "check the sender is running, or --resolve-timeout"
+                "check the sender is running, or give a longer `resolve_timeout`"
             )
         if len(found) > 1:
             hosts = ", ".join(f"{s.hostname()} ({s.source_id() or s.uid()})" for s in found)
@@ -221,7 +220,8 @@ class LslSource:
         except pylsl.util.TimeoutError:
             self.close()
             raise MarkerDataError(
-                f"{where}: the stream was found but did not answer in {resolve_timeout:g} s; check the sender, or --resolve-timeout"
+                f"{where}: the stream was found but did not answer in {resolve_timeout:g} s; "
+                "check the sender, or give a longer `resolve_timeout`"
             ) from None
         self.rate = float(full.nominal_srate())
         n_channels = int(full.channel_count())
@@ -250,7 +250,7 @@ class LslSource:
             if n_channels != 3 * m or m == 0:
                 if self.labelled:
                     raise MarkerDataError(
-                        f"{where}: --lsl-order model needs exactly 3 × {m} = {3 * m} channels (x, y, z per model marker); "
+                        f"{where}: `order=model` needs exactly 3 × {m} = {3 * m} channels (x, y, z per model marker); "
                         f"the stream has {n_channels}"
                     )
                 raise MarkerDataError(f"{where}: the stream's {n_channels} channels name no markers and are not x, y, z triples")
@@ -259,7 +259,7 @@ class LslSource:
         if layout is None:
             raise MarkerDataError(
                 f"{where}: the stream's {n_channels} channels name no markers (no desc/channels/channel with marker and "
-                "type PositionX/Y/Z, no labels like m1_X); add them to the sender's XML, or pass --lsl-order model "
+                "type PositionX/Y/Z, no labels like m1_X); add them to the sender's XML, or pass `order=model` "
                 "to read x, y, z per marker in the model's order"
             )
         complete = layout.complete()
@@ -310,7 +310,7 @@ class LslSource:
 
     def __iter__(self) -> Iterator[tuple[float, Array]]:
         if self._inlet is None:
-            raise MarkerDataError(f"--source {self.url}: the source is closed; open a new LslSource")
+            raise MarkerDataError(f"url {self.url}: the source is closed; open a new LslSource")
         inlet, buffer, counts, util = self._inlet, self._buffer, self.counts, self._pylsl.util
         clock, perf = wallclock.monotonic, wallclock.perf_counter
         deadline = math.inf if self.seconds is None else self._opened + self.seconds

@@ -83,7 +83,7 @@ def _text(element: Any, tag: str) -> str:
     return (child.text or "").strip() if child is not None else ""
 
 
-def channel_layout(xml: str, channel_count: int, where: str = "--source") -> ChannelLayout | None:
+def channel_layout(xml: str, channel_count: int, where: str = "xml") -> ChannelLayout | None:
     """The markers of a stream's XML description (module doc), or None when it names none.
 
     Raises:

@@ -73,11 +73,11 @@ def stream_lsl(
         linger_s: Keep the outlet this long after the last frame while a consumer is connected [s]:
             closing it at once loses the samples still in flight.
     """
-    key, name = parse_lsl_url(url, "--stream")
+    key, name = parse_lsl_url(url)
     if key != "name":
-        raise MarkerDataError(f"--stream: {url!r} names no stream; write lsl://name=NAME")
-    size = unit_size(unit, "--stream")
-    pylsl = _import_pylsl("--stream", url)
+        raise MarkerDataError(f"url: {url!r} names no stream; write lsl://name=NAME")
+    size = unit_size(unit, "stream_lsl")
+    pylsl = _import_pylsl(url)
     n_markers = len(data.labels)
     info = pylsl.StreamInfo(name, "MoCap", 3 * n_markers, float(data.rate), pylsl.cf_float32, f"artic-est-{name}")
     channels = info.desc().append_child("channels")

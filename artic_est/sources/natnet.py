@@ -68,7 +68,7 @@ def _import_natnet(url: str) -> Any:
     try:
         import natnet
     except ImportError:
-        raise MarkerDataError(f"--source {url}: needs the natnet package; pip install 'artic-est[live]'") from None
+        raise MarkerDataError(f"url {url}: needs the natnet package; pip install 'artic-est[live]'") from None
     return natnet
 
 
@@ -76,7 +76,7 @@ def _resolve(host: str, url: str) -> str:
     try:
         return socket.gethostbyname(host)
     except (OSError, UnicodeError):
-        raise MarkerDataError(f"--source {url}: cannot resolve host {host!r}; give Motive's IPv4 address") from None
+        raise MarkerDataError(f"url {url}: cannot resolve host {host!r}; give Motive's IPv4 address") from None
 
 
 def _local_address(server_ip: str, url: str) -> str:
@@ -88,7 +88,7 @@ def _local_address(server_ip: str, url: str) -> str:
             probe.connect((server_ip, COMMAND_PORT))
             return str(probe.getsockname()[0])
         except OSError as error:
-            raise MarkerDataError(f"--source {url}: no route to {server_ip} ({error.strerror or error}); check the network") from None
+            raise MarkerDataError(f"url {url}: no route to {server_ip} ({error.strerror or error}); check the network") from None
 
 
 def _enlarge_receive_buffer(client: Any) -> None:
@@ -175,7 +175,7 @@ class NatNetSource:
         check_idle_timeout(timeout)
         address = parse_natnet_url(url)
         if address.command_port == 0:
-            raise MarkerDataError(f"--source {url}: command port 0 is not a server's port; give Motive's (1510 by default)")
+            raise MarkerDataError(f"url {url}: command port 0 is not a server's port; give Motive's (1510 by default)")
         self.url = address.url
         self.labels: tuple[str, ...] = tuple(labels)
         self.labelled = not unlabelled
@@ -209,11 +209,11 @@ class NatNetSource:
                 client.connect(timeout=CONNECT_TIMEOUT_S)
             except TimeoutError:
                 raise MarkerDataError(
-                    f"--source {url}: no NatNet server answered in {CONNECT_TIMEOUT_S:g} s; check Motive's streaming is on, in unicast"
+                    f"url {url}: no NatNet server answered in {CONNECT_TIMEOUT_S:g} s; check Motive's streaming is on, in unicast"
                 ) from None
             except Exception as error:  # natnet's socket errors, or a first packet it cannot parse
                 raise MarkerDataError(
-                    f"--source {url}: cannot connect ({type(error).__name__}: {error}); check the address and Motive's streaming settings"
+                    f"url {url}: cannot connect ({type(error).__name__}: {error}); check the address and Motive's streaming settings"
                 ) from None
             self.server_info = client.server_info
             _enlarge_receive_buffer(client)
@@ -230,9 +230,9 @@ class NatNetSource:
         deadline = wallclock.monotonic() + MODELDEF_TIMEOUT_S
         while not self._described.wait(0.5):
             if wallclock.monotonic() >= deadline:
-                raise MarkerDataError(f"--source {url}: the server sent no model definitions in {MODELDEF_TIMEOUT_S:g} s; is it Motive?")
+                raise MarkerDataError(f"url {url}: the server sent no model definitions in {MODELDEF_TIMEOUT_S:g} s; is it Motive?")
             client.request_modeldef()
-        self.marker_map = marker_map = MarkerMap.build(self.descriptions, self.labels, f"--source {url}")
+        self.marker_map = marker_map = MarkerMap.build(self.descriptions, self.labels, f"url {url}")
         if marker_map.missing:
             print(f"warning: {url}: model markers absent from the data, treated as missing: {list(marker_map.missing)}", file=sys.stderr)
         if marker_map.extra:

@@ -78,7 +78,7 @@ class MarkerMap:
         if not described:
             raise MarkerDataError(
                 f"{source}: the server describes no marker set; in Motive, create an asset whose markers are named as the model's "
-                f"({list(labels)[:12]}), or use --unlabelled"
+                f"({list(labels)[:12]}), or stream unlabelled points (`unlabelled`)"
             )
         asset_ids: dict[str, int] = {}
         for group in (descriptions.rigid_bodies, descriptions.skeletons):

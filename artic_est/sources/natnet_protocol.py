@@ -102,11 +102,11 @@ class NatNetAddress(NamedTuple):
         return f"natnet://{self.host}:{self.command_port}?data={self.data_port}"
 
 
-def parse_natnet_url(url: str, what: str = "--source") -> NatNetAddress:
-    """The address of 'natnet://HOST[:COMMAND_PORT][?data=DATA_PORT]', or a one-line MarkerDataError naming `what`."""
+def parse_natnet_url(url: str) -> NatNetAddress:
+    """The address of 'natnet://HOST[:COMMAND_PORT][?data=DATA_PORT]', or a one-line MarkerDataError naming `url`."""
 
     def bad(reason: str = "") -> MarkerDataError:
-        return MarkerDataError(f"{what}: {url!r} is not a NatNet address{reason}; write {URL_FORM}")
+        return MarkerDataError(f"url: {url!r} is not a NatNet address{reason}; write {URL_FORM}")
 
     match = _URL.fullmatch(url.strip())
     if match is None:

@@ -132,7 +132,7 @@ class NatNetServer:
         log_sends: bool = False,
     ) -> None:
         if not 0 <= loss <= 1:
-            raise MarkerDataError(f"--loss: {loss} is not a probability in [0, 1]")
+            raise MarkerDataError(f"loss: {loss} is not a probability in [0, 1]")
         if not client_timeout > 0:
             raise MarkerDataError(f"client_timeout: {client_timeout} s is not > 0")
         if len(data) == 0:
@@ -183,7 +183,7 @@ class NatNetServer:
             for sock in sockets:
                 sock.close()
             raise MarkerDataError(
-                f"--stream natnet://{self.host}:{command_port}?data={data_port}: cannot listen ({error.strerror or error}); "
+                f"url natnet://{self.host}:{command_port}?data={data_port}: cannot listen ({error.strerror or error}); "
                 f"pick other ports, e.g. natnet://{self.host}:0?data=0 for free ones"
             ) from None
         self._command, self._data = sockets
@@ -388,7 +388,7 @@ def serve_natnet(
     Returns:
         What was sent (NatNetServeCounts).
     """
-    address = parse_natnet_url(url, "--stream")
+    address = parse_natnet_url(url)
     with NatNetServer(data, address.host, address.command_port, address.data_port, realtime=realtime, loss=loss, seed=seed) as server:
         if ready is not None:
             ready(server)

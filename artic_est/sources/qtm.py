@@ -130,7 +130,7 @@ class QtmSource:
     ) -> None:
         host, port = parse_qtm_url(url)
         self.url = f"qtm://[{host}]:{port}" if ":" in host else f"qtm://{host}:{port}"
-        self._what = f"--source {self.url}"
+        self._what = f"url {self.url}"
         check_idle_timeout(timeout)
         if not labels and not unlabelled:
             raise MarkerDataError(f"{self._what}: no model markers to match QTM's labels to; give the model's marker names")
@@ -253,7 +253,7 @@ class QtmSource:
         self.qtm_labels = tuple((label.findtext("Name") or "").strip() for label in root.iterfind("The_3D/Label"))
         holder = "QTM" if self.qtm_labels else "QTM (no labelled markers: no AIM model applied?)"
         columns = label_columns(self.qtm_labels, self.labels, self._what, holder,
-                                "rename the labels or the model's markers, or stream unlabelled points (--unlabelled)")  # fmt: skip
+                                "rename the labels or the model's markers, or stream unlabelled points (`unlabelled`)")  # fmt: skip
         self._put = np.array([j for j, column in enumerate(columns) if column >= 0], dtype=np.intp)
         self._take = np.array([columns[j] for j in self._put], dtype=np.intp)
 

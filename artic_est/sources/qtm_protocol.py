@@ -37,7 +37,7 @@ COMPONENTS = {"3d": 1, "3dnolabels": 2, "3dres": 9, "3dnolabelsres": 10}
 """The 3D components served: name in StreamFrames -> component type."""
 
 
-def parse_qtm_url(url: str, what: str = "--source") -> tuple[str, int]:
+def parse_qtm_url(url: str) -> tuple[str, int]:
     """(host, port) of 'qtm://HOST[:PORT]' (port 22223 by default; IPv6 in brackets), or a one-line MarkerDataError."""
     prefix = "qtm://"
     rest = url[len(prefix) :] if url.startswith(prefix) else ""
@@ -51,7 +51,7 @@ def parse_qtm_url(url: str, what: str = "--source") -> tuple[str, int]:
         host, _, port_text = rest.partition(":")
     if not host or "/" in host or ":" in host and not rest.startswith("[") or not port_text.isdigit() or int(port_text) > 65535:
         raise MarkerDataError(
-            f"{what}: {url!r} is not a QTM address; write qtm://HOST[:PORT] (port {DEFAULT_PORT} by default), e.g. qtm://127.0.0.1"
+            f"url: {url!r} is not a QTM address; write qtm://HOST[:PORT] (port {DEFAULT_PORT} by default), e.g. qtm://127.0.0.1"
         )
     return host, int(port_text)
 

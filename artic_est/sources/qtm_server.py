@@ -98,7 +98,7 @@ class QtmServer:
         clock: Callable[[], float] | None = None,
     ) -> None:
         if not 0 <= loss <= 1:
-            raise MarkerDataError(f"--loss: {loss} is not a probability in [0, 1]")
+            raise MarkerDataError(f"loss: {loss} is not a probability in [0, 1]")
         self.data = data
         self.host, self.port = host, port
         self.realtime, self.loss, self.shuffle, self.seed, self.clock = realtime, loss, shuffle, seed, clock
@@ -135,7 +135,7 @@ class QtmServer:
         except OSError as error:
             listener.close()
             raise MarkerDataError(
-                f"--stream {self.url}: cannot listen ({error.strerror or error}); pick another port, or close the program using it"
+                f"url {self.url}: cannot listen ({error.strerror or error}); pick another port, or close the program using it"
             ) from None
         listener.settimeout(POLL_S)
         self._listener = listener
@@ -263,7 +263,7 @@ def serve_qtm(
     Returns:
         The stream that played out (or the last one started, None if no client asked for frames).
     """
-    host, port = parse_qtm_url(url, "--stream")
+    host, port = parse_qtm_url(url)
     stop = stop if stop is not None else threading.Event()
     with QtmServer(data, host, port, realtime=realtime, loss=loss, seed=seed) as server:
         if on_listening is not None:

@@ -159,7 +159,7 @@ def simulate(
     if n_frames < 2:
         raise MarkerDataError(f"seconds: {seconds} s at {rate} Hz is {n_frames} frame(s); give at least two frames")
     if swaps > 0 and model.n_markers < 2:
-        raise MarkerDataError(f"swaps: the model has {model.n_markers} marker; a label swap needs two, give --swaps 0")
+        raise MarkerDataError(f"swaps: the model has {model.n_markers} marker; a label swap needs two, give `swaps=0`")
     true_p = model.p.copy() if params is None else np.asarray(params, dtype=float)
     if true_p.shape != model.p.shape or not np.all(np.isfinite(true_p)):
         raise MarkerDataError(

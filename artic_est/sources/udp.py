@@ -54,13 +54,13 @@ class MalformedDatagram(ValueError):
     """A datagram that is not a marker frame (internal: UdpSource counts and skips it)."""
 
 
-def parse_udp_url(url: str, what: str = "--source") -> tuple[str, int]:
+def parse_udp_url(url: str) -> tuple[str, int]:
     """(host, port) of 'udp://HOST:PORT' (port 0 = any free port), or a one-line MarkerDataError."""
     prefix = "udp://"
     rest = url[len(prefix):] if url.startswith(prefix) else None
     host, sep, port_text = (rest or "").rpartition(":")
     if rest is None or not sep or not host or not port_text.isdigit() or int(port_text) > 65535:
-        raise MarkerDataError(f"{what}: {url!r} is not a UDP address; write udp://HOST:PORT, e.g. udp://127.0.0.1:9870")
+        raise MarkerDataError(f"url: {url!r} is not a UDP address; write udp://HOST:PORT, e.g. udp://127.0.0.1:9870")
     return host.strip("[]"), int(port_text)
 
 
@@ -247,7 +247,7 @@ class UdpSource:
             self._socket.bind((host, port))
         except OSError as error:
             self._socket.close()
-            raise MarkerDataError(f"--source: cannot listen on {url} ({error.strerror or error}); pick another port") from None
+            raise MarkerDataError(f"url {url}: cannot listen ({error.strerror or error}); pick another port") from None
         bound_host, bound_port = self._socket.getsockname()[:2]
         self.url = f"udp://{bound_host}:{bound_port}"
         self._opened = wallclock.monotonic()

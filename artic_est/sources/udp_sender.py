@@ -87,8 +87,8 @@ def stream_markers(
     """
     for name, p in (("loss", loss), ("garbage", garbage), ("duplicate", duplicate), ("reorder", reorder)):
         if not 0 <= p <= 1:
-            raise MarkerDataError(f"--{name}: {p} is not a probability in [0, 1]")
-    host, port = parse_udp_url(url, "--stream")
+            raise MarkerDataError(f"{name}: {p} is not a probability in [0, 1]")
+    host, port = parse_udp_url(url)
     rng = np.random.default_rng(seed)
     sock = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_DGRAM)
     n_markers = data.markers.shape[1]

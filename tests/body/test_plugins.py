@@ -1,4 +1,5 @@
-"""The reference plugins (body/plugins.py): the names installed, each a loadable model, a bad name refused with the list."""
+"""The reference plugins (body/plugins.py): the names installed, each a loadable model, a bad name refused with the list
+(by the commands, naming --plugin)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import pytest
 
 from artic_est.body.model import MarkerModel
 from artic_est.body.plugins import plugin_config_path, plugin_names
+from artic_est.cli import main
 from artic_est.errors import ConfigError
 
 from conftest import ROOT
@@ -28,4 +30,14 @@ def test_a_bad_name_is_refused_with_the_list():
     with pytest.raises(ConfigError) as error:
         plugin_config_path("index_fingr")
     message = str(error.value)
-    assert message == f"--plugin: 'index_fingr' is not a plugin; valid plugins: {plugin_names()}"
+    assert message == f"name: 'index_fingr' is not a plugin; valid plugins: {plugin_names()}"
+
+
+@pytest.mark.parametrize(
+    "command", [["check"], ["simulate", "--out", "{tmp}/t.npz"], ["batch", "--markers", "{tmp}/*.c3d", "--out-dir", "{tmp}/out"]]
+)
+def test_the_commands_name_the_plugin_flag(tmp_path, capsys, command):
+    argv = [arg.format(tmp=tmp_path) for arg in command]
+    assert main([*argv, "--plugin", "index_fingr"]) == 2
+    assert capsys.readouterr().err == f"error: --plugin: 'index_fingr' is not a plugin; valid plugins: {plugin_names()}\n"
+    assert list(tmp_path.iterdir()) == []

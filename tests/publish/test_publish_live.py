@@ -30,7 +30,7 @@ def test_udp_opens_a_udp_publisher_sized_for_the_model(model: MarkerModel) -> No
 
 def test_lsl_opens_the_lsl_publisher(model: MarkerModel, monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "pylsl", None)  # no outlet here: the LSL publisher says it needs pylsl
-    with pytest.raises(MarkerDataError, match=r"^--publish lsl://name=x: needs the pylsl package"):
+    with pytest.raises(MarkerDataError, match=r"^url lsl://name=x: needs the pylsl package"):
         open_publisher("lsl://name=x", model)
 
 
@@ -38,4 +38,4 @@ def test_lsl_opens_the_lsl_publisher(model: MarkerModel, monkeypatch) -> None:
 def test_a_url_that_is_no_publisher_lists_the_valid_ones(model: MarkerModel, url: str) -> None:
     with pytest.raises(MarkerDataError) as error:
         open_publisher(url, model)
-    assert str(error.value) == f"--publish: {url!r} is not a live address; write one of {', '.join(PUBLISHERS)}"
+    assert str(error.value) == f"url: {url!r} is not a live address; write one of {', '.join(PUBLISHERS)}"

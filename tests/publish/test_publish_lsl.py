@@ -23,7 +23,7 @@ def test_publisher_url_needs_a_name(finger: MarkerModel) -> None:
 
 
 def test_a_negative_rate_is_refused_before_pylsl_is_needed(finger: MarkerModel) -> None:
-    with pytest.raises(MarkerDataError, match=r"^--publish: rate -1\.0 Hz is not >= 0"):
+    with pytest.raises(MarkerDataError, match=r"^rate: -1\.0 Hz is not >= 0"):
         LslPublisher("lsl://name=x", finger, rate=-1.0)
 
 

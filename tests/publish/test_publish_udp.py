@@ -80,6 +80,6 @@ def test_a_datagram_of_the_wrong_size_or_magic_is_malformed(finger: MarkerModel)
 
 
 @pytest.mark.parametrize("url", ["udp://127.0.0.1", "tcp://127.0.0.1:9870", "udp://127.0.0.1:70000"])
-def test_a_bad_publish_url_names_the_flag(finger: MarkerModel, url: str) -> None:
-    with pytest.raises(MarkerDataError, match=r"^--publish: .*udp://HOST:PORT"):
+def test_a_bad_publish_url_names_the_argument(finger: MarkerModel, url: str) -> None:
+    with pytest.raises(MarkerDataError, match=r"^url: .*udp://HOST:PORT"):
         UdpPublisher(url, finger.nq, finger.nv)

@@ -66,7 +66,8 @@ def test_a_truncated_trc_or_tsv_is_refused_unless_allowed(tmp_path, capsys, kind
         key = "NO_OF_FRAMES"
     with pytest.raises(MarkerDataError) as error:
         read_markers(path)
-    assert f"{key} is 3 but the file has 2 rows: it looks truncated" in str(error.value) and "--allow-truncated" in str(error.value)
+    assert f"{key} is 3 but the file has 2 rows: it looks truncated" in str(error.value)
+    assert str(error.value).endswith("export it again, or pass `allow_truncated` to read the 2 rows")
     assert len(read_markers(path, allow_truncated=True)) == 2
     assert f"{key} is 3 but the file has 2 rows" in capsys.readouterr().err
 

@@ -26,7 +26,7 @@ def test_the_scheme_of_each_source(url: str, name: str) -> None:
 def test_a_url_of_no_live_scheme_lists_the_valid_ones(url: str) -> None:
     with pytest.raises(MarkerDataError) as error:
         open_source(url, ["a"])
-    assert str(error.value) == f"--source: {url!r} is not a live address; write one of {', '.join(SOURCES)}"
+    assert str(error.value) == f"url: {url!r} is not a live address; write one of {', '.join(SOURCES)}"
 
 
 @pytest.mark.timeout(20)
@@ -49,5 +49,5 @@ def test_serve_recording_over_udp_sends_every_frame_and_says_so() -> None:
     assert line == f"sent {len(data)} of {len(data)} frames in {len(data)} datagrams: 0 dropped, 0 garbage"
     assert [seq for seq, _, _ in frames] == list(range(len(data)))
     assert all(np.array_equal(markers, data.markers[k], equal_nan=True) for k, (_, _, markers) in enumerate(frames))
-    with pytest.raises(MarkerDataError, match=r"^--stream: 'x://y' is not a live address"):
+    with pytest.raises(MarkerDataError, match=r"^url: 'x://y' is not a live address"):
         serve_recording("x://y", data)

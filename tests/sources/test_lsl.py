@@ -122,14 +122,14 @@ def test_lsl_urls(url: str) -> None:
     "url", ["lsl://", "lsl://name=", "lsl://Qualisys", "lsl://host=a", "udp://1.2.3.4:5", "name=Qualisys", "LSL://name=a"]
 )
 def test_bad_lsl_urls_are_one_line_errors(url: str) -> None:
-    with pytest.raises(MarkerDataError, match=r"^--publish: .*lsl://name=NAME or lsl://type=TYPE") as error:
-        parse_lsl_url(url, "--publish")
+    with pytest.raises(MarkerDataError, match=r"^url: .*lsl://name=NAME or lsl://type=TYPE") as error:
+        parse_lsl_url(url)
     assert "\n" not in str(error.value)
 
 
 def test_missing_pylsl_is_a_one_line_error(monkeypatch, finger: MarkerModel) -> None:
     monkeypatch.setitem(sys.modules, "pylsl", None)  # import pylsl raises ImportError
-    with pytest.raises(MarkerDataError, match=r"^--source lsl://name=x: needs the pylsl package; pip install 'artic-est\[live\]'$"):
+    with pytest.raises(MarkerDataError, match=r"^url lsl://name=x: needs the pylsl package; pip install 'artic-est\[live\]'$"):
         LslSource("lsl://name=x", finger.marker_names)
     with pytest.raises(MarkerDataError, match="needs the pylsl package"):
         LslPublisher("lsl://name=x", finger)
@@ -143,7 +143,9 @@ def test_no_stream_is_an_error_within_the_resolve_timeout(pylsl, finger: MarkerM
     name = fresh_name()
     start = time.monotonic()
     with pytest.raises(
-        MarkerDataError, match=f"no LSL stream with name={name} found in 0.5 s; check the sender is running, or --resolve-timeout"
+        MarkerDataError,
+        match=f"^url lsl://name={name}: no LSL stream with name={name} found in 0.5 s; "
+        "check the sender is running, or give a longer `resolve_timeout`$",
     ):
         LslSource(f"lsl://name={name}", finger.marker_names, resolve_timeout=0.5)
     assert time.monotonic() - start < 4.0  # coarse: resolve_byprop would overrun by 5 s (liblsl UnicastMaxRTT)
@@ -200,7 +202,7 @@ def test_a_stream_without_xml_needs_model_order(pylsl, finger: MarkerModel) -> N
     name = fresh_name()
     m = finger.n_markers
     outlet = mocap_outlet(pylsl, name, [], n_channels=3 * m)
-    with pytest.raises(MarkerDataError, match="name no markers .* pass --lsl-order model") as error:
+    with pytest.raises(MarkerDataError, match="name no markers .* pass `order=model`") as error:
         LslSource(f"lsl://name={name}", finger.marker_names)
     assert "\n" not in str(error.value)
     with pytest.raises(MarkerDataError, match=f"needs exactly 3 × {m + 1} = {3 * m + 3} channels"):
@@ -210,6 +212,28 @@ def test_a_stream_without_xml_needs_model_order(pylsl, finger: MarkerModel) -> N
     outlet.push_chunk(sent, pylsl.local_clock())
     _, frames = receive(source, 1)
     assert_close(frames[0], sent.reshape(m, 3), atol=FLOAT32_M)
+
+
+@pytest.mark.timeout(60)
+def test_the_track_command_names_its_flags_in_the_sources_errors(pylsl, tmp_path, finger: MarkerModel, capsys) -> None:
+    """The source names its arguments (url, `order=model`, `resolve_timeout`); track re-words them with its flags."""
+    from artic_est.cli import main
+
+    url = f"lsl://name={fresh_name()}"
+    outlet = mocap_outlet(pylsl, url.partition("=")[2], [], n_channels=3 * finger.n_markers)  # no XML: no marker names
+    track = ["track", "--config", str(INDEX_FINGER), "--out", str(tmp_path / "angles.csv"), "--resolve-timeout", "0.5", "--source"]
+    assert main([*track, url]) == 2
+    error = capsys.readouterr().err.splitlines()[-1]  # after a first run's "compiling" notice
+    assert error.startswith(f"error: --source {url}: the stream's {3 * finger.n_markers} channels name no markers")
+    assert error.endswith("or pass --lsl-order model to read x, y, z per marker in the model's order")
+    del outlet
+    missing = f"lsl://name={fresh_name()}"
+    assert main([*track, missing]) == 2
+    assert capsys.readouterr().err == (
+        f"error: --source {missing}: no LSL stream with name={missing.partition('=')[2]} found in 0.5 s; "
+        "check the sender is running, or give a longer --resolve-timeout\n"
+    )
+    assert list(tmp_path.iterdir()) == []
 
 
 @pytest.mark.timeout(30)

@@ -56,12 +56,12 @@ def test_channel_layout_errors_name_the_channel(channels, message: str) -> None:
 
 @pytest.mark.parametrize(("unit", "size"), [("millimeters", 1e-3), ("MM", 1e-3), ("centimetres", 1e-2), ("meters", 1.0), ("m", 1.0)])
 def test_length_units_in_any_spelling(unit: str, size: float) -> None:
-    assert unit_size(unit, "--source") == size
+    assert unit_size(unit, "stream_lsl") == size
 
 
-def test_an_unknown_unit_names_the_flag_and_the_valid_ones() -> None:
-    with pytest.raises(MarkerDataError, match=r"^--stream: .*'furlongs'") as error:
-        unit_size("furlongs", "--stream")
+def test_an_unknown_unit_names_where_and_the_valid_ones() -> None:
+    with pytest.raises(MarkerDataError, match=r"^stream_lsl: unit 'furlongs'") as error:
+        unit_size("furlongs", "stream_lsl")
     assert "\n" not in str(error.value) and "write meters, millimeters or centimeters" in str(error.value)
 
 

@@ -24,9 +24,9 @@ def data():
 @pytest.mark.parametrize(
     ("url", "unit", "message"),
     [
-        ("lsl://type=MoCap", "millimeters", r"^--stream: 'lsl://type=MoCap' names no stream; write lsl://name=NAME$"),
-        ("udp://127.0.0.1:9", "millimeters", "^--stream: .*lsl://name=NAME"),
-        ("lsl://name=x", "inches", "^--stream: .*'inches'"),
+        ("lsl://type=MoCap", "millimeters", r"^url: 'lsl://type=MoCap' names no stream; write lsl://name=NAME$"),
+        ("udp://127.0.0.1:9", "millimeters", "^url: .*lsl://name=NAME"),
+        ("lsl://name=x", "inches", "^stream_lsl: unit 'inches'"),
     ],
     ids=["a type", "not lsl", "unit"],
 )
@@ -38,5 +38,5 @@ def test_what_is_refused_before_a_stream_opens(data, url: str, unit: str, messag
 
 def test_a_missing_pylsl_is_a_one_line_error(data, monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "pylsl", None)  # import pylsl raises ImportError
-    with pytest.raises(MarkerDataError, match=r"^--stream lsl://name=x: needs the pylsl package; pip install 'artic-est\[live\]'$"):
+    with pytest.raises(MarkerDataError, match=r"^url lsl://name=x: needs the pylsl package; pip install 'artic-est\[live\]'$"):
         stream_lsl("lsl://name=x", data)

@@ -152,7 +152,7 @@ def test_no_server_is_a_one_line_error() -> None:
         with pytest.raises(MarkerDataError) as error:
             NatNetSource(url, ["a"])
     message = str(error.value)
-    assert message == f"--source {url}: no NatNet server answered in 2 s; check Motive's streaming is on, in unicast"
+    assert message == f"url {url}: no NatNet server answered in 2 s; check Motive's streaming is on, in unicast"
 
 
 @needs_natnet
@@ -195,4 +195,4 @@ def test_a_missing_natnet_package_is_a_one_line_error(monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "natnet", None)  # import natnet -> ImportError
     with pytest.raises(MarkerDataError) as error:
         NatNetSource("natnet://127.0.0.1", ["a"])
-    assert str(error.value) == "--source natnet://127.0.0.1: needs the natnet package; pip install 'artic-est[live]'"
+    assert str(error.value) == "url natnet://127.0.0.1: needs the natnet package; pip install 'artic-est[live]'"

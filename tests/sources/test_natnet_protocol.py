@@ -25,15 +25,13 @@ from artic_est.sources.natnet_protocol import (
      "natnet://127.0.0.1?data=x", "natnet://[::1]", "udp://127.0.0.1:1510"],
 )  # fmt: skip
 def test_bad_urls_are_one_line_errors(url: str) -> None:
-    with pytest.raises(MarkerDataError, match=r"^--source: .* is not a NatNet address.*; write natnet://HOST\[:COMMAND_PORT\]"):
+    with pytest.raises(MarkerDataError, match=r"^url: .* is not a NatNet address.*; write natnet://HOST\[:COMMAND_PORT\]"):
         parse_natnet_url(url)
 
 
 def test_url_defaults_and_options() -> None:
     assert parse_natnet_url("natnet://127.0.0.1") == ("127.0.0.1", 1510, 1511)
     assert parse_natnet_url("natnet://motive.local:1610?data=1611").url == "natnet://motive.local:1610?data=1611"
-    with pytest.raises(MarkerDataError, match="^--stream: "):
-        parse_natnet_url("natnet://", "--stream")
 
 
 def test_a_packet_is_its_id_and_payload_size_then_the_payload() -> None:

@@ -62,8 +62,8 @@ def test_source_gets_every_frame_in_model_order(finger: MarkerModel, recording, 
     with QtmServer(served, realtime=False) as server, QtmSource(server.url, finger.marker_names, timeout=5) as source:
         frames = list(source)
     err = capsys.readouterr().err
-    assert f"warning: --source {server.url}: model markers absent from the data, treated as missing: ['{absent}']" in err
-    assert f"notice: --source {server.url}: ignoring labels the model does not use: ['bogus']" in err
+    assert f"warning: url {server.url}: model markers absent from the data, treated as missing: ['{absent}']" in err
+    assert f"notice: url {server.url}: ignoring labels the model does not use: ['bogus']" in err
     assert source.qtm_labels == served.labels and source.rate == 480 and source.labelled
     assert source.counts.summary() == f"received {len(data)}, lost 0, late 0, malformed 0"
     assert "RTfromFileStopped" in source.end_reason
@@ -176,7 +176,7 @@ def test_connection_refused_is_one_line() -> None:
     with pytest.raises(MarkerDataError) as error:
         QtmSource(url, ["m1"], timeout=2)
     assert str(error.value) == (
-        f"--source {url}: no QTM answered (connection refused); check QTM is running with real-time output enabled"
+        f"url {url}: no QTM answered (connection refused); check QTM is running with real-time output enabled"
     )
 
 
@@ -202,4 +202,4 @@ def test_missing_qtm_rt_is_one_line(monkeypatch) -> None:
     monkeypatch.setitem(sys.modules, "qtm_rt", None)
     with pytest.raises(MarkerDataError) as error:
         QtmSource("qtm://127.0.0.1", ["m1"])
-    assert str(error.value) == "--source qtm://127.0.0.1:22223: needs the qtm-rt package; pip install 'artic-est[live]'"
+    assert str(error.value) == "url qtm://127.0.0.1:22223: needs the qtm-rt package; pip install 'artic-est[live]'"

@@ -23,8 +23,8 @@ def test_good_urls(url: str, address: tuple[str, int]) -> None:
             "qtm://host/path", "qtm://[::1]x"]  # fmt: skip
 )
 def test_bad_urls_are_one_line_errors(url: str) -> None:
-    with pytest.raises(MarkerDataError, match=r"--stream: .* is not a QTM address; write qtm://HOST\[:PORT\] \(port 22223 by default\)"):
-        parse_qtm_url(url, "--stream")
+    with pytest.raises(MarkerDataError, match=r"^url: .* is not a QTM address; write qtm://HOST\[:PORT\] \(port 22223 by default\)"):
+        parse_qtm_url(url)
 
 
 def test_a_packet_is_its_size_and_type_then_its_body() -> None:

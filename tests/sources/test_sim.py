@@ -14,7 +14,7 @@ from artic_est.errors import MarkerDataError
 from artic_est.sources import SimulatedSource, Truth, read_markers, read_truth, simulate
 from artic_est.sources.sim import OUTLIER_M, SWAP_S
 
-from conftest import CHAIN, INDEX_FINGER, assert_close
+from conftest import CHAIN, INDEX_FINGER, ROOT, assert_close
 
 NOISE_RTOL = 0.05  # measured noise std against the asked one
 RATIO_ATOL = 0.01  # measured occlusion ratio against the asked one
@@ -225,6 +225,16 @@ def test_bad_settings_are_one_line_errors(settings, word):
     assert "\n" not in str(error.value)
 
 
+def test_swaps_on_one_marker_name_the_fix_and_the_command_its_flag(tmp_path, capsys):
+    urdf = tmp_path / "one_marker.urdf"
+    urdf.write_text("".join(line for line in (ROOT / "tests/models/one_joint.urdf").open() if "marker_r" not in line))
+    with pytest.raises(MarkerDataError, match=r"^swaps: the model has 1 marker; a label swap needs two, give `swaps=0`$"):
+        simulate(MarkerModel.from_urdf(urdf), seconds=0.1, swaps=1)
+    assert main(["simulate", "--urdf", str(urdf), "--swaps", "1", "--out", str(tmp_path / "trial.npz")]) == 2
+    assert capsys.readouterr().err == "error: --swaps: the model has 1 marker; a label swap needs two, give --swaps 0\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one_marker.urdf"]
+
+
 # CLI -------------------------------------------------------------------------------------------
 
 
@@ -265,7 +275,7 @@ def test_cli_bad_flags_exit_2_with_one_line_and_no_files(tmp_path, capsys, flags
     code = main(["simulate", "--plugin", "index_finger", *flags, "--out", str(out)])
     err = capsys.readouterr().err
     assert code == 2
-    assert err.startswith("error: ") and err.count("\n") == 1
+    assert err.startswith(f"error: {flags[0]}: ") and err.count("\n") == 1
     assert list(tmp_path.iterdir()) == []
 
 

@@ -71,7 +71,19 @@ def test_what_is_sent_is_what_the_counts_say(finger: MarkerModel) -> None:
         assert_close(markers[~np.isnan(markers)], data.markers[seq][~np.isnan(markers)], atol=0)
 
 
-def test_a_probability_outside_0_1_is_refused_naming_the_flag(finger: MarkerModel) -> None:
+def test_a_probability_outside_0_1_is_refused_naming_the_argument(finger: MarkerModel) -> None:
     data, _ = simulate(finger, seconds=0.1, rate=100)
-    with pytest.raises(MarkerDataError, match=r"^--loss: 1\.5 is not a probability in \[0, 1\]$"):
+    with pytest.raises(MarkerDataError, match=r"^loss: 1\.5 is not a probability in \[0, 1\]$"):
         stream_markers("udp://127.0.0.1:9", data, loss=1.5)
+
+
+@pytest.mark.parametrize(
+    ("flags", "says"),
+    [
+        (["--stream", "udp://127.0.0.1"], "--stream: 'udp://127.0.0.1' is not a UDP address; write udp://HOST:PORT"),
+        (["--stream", "udp://127.0.0.1:9", "--garbage", "1.5"], "--garbage: 1.5 is not a probability in [0, 1]"),
+    ],
+)
+def test_the_simulate_command_names_its_flags_in_the_senders_errors(capsys, flags: list[str], says: str) -> None:
+    assert main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.1", *flags]) == 2
+    assert capsys.readouterr().err.startswith(f"error: {says}")
