@@ -39,5 +39,6 @@ def test_a_bad_name_is_refused_with_the_list():
 def test_the_commands_name_the_plugin_flag(tmp_path, capsys, command):
     argv = [arg.format(tmp=tmp_path) for arg in command]
     assert main([*argv, "--plugin", "index_fingr"]) == 2
-    assert capsys.readouterr().err == f"error: --plugin: 'index_fingr' is not a plugin; valid plugins: {plugin_names()}\n"
+    error = capsys.readouterr().err.splitlines()[-1]  # after a first run's "compiling" notice
+    assert error == f"error: --plugin: 'index_fingr' is not a plugin; valid plugins: {plugin_names()}"
     assert list(tmp_path.iterdir()) == []

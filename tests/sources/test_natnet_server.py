@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 
 from artic_est.body.model import MarkerModel
+from artic_est.cli import main
+from artic_est.errors import MarkerDataError
 from artic_est.sources.natnet import NatNetSource
 from artic_est.sources.natnet_protocol import NAT_CONNECT, NAT_REQUEST, NAT_RESPONSE, NAT_SERVERINFO, NAT_UNRECOGNIZED_REQUEST
 from artic_est.sources.natnet_server import NatNetServer, serve_natnet
@@ -115,3 +117,15 @@ def test_the_command_port_answers_like_motive(finger: MarkerModel) -> None:
         client.sendto(struct.pack("<HH", 77, 0), address)
         while response[:2] != NAT_UNRECOGNIZED_REQUEST.to_bytes(2, "little"):
             response = client.recv(65536)
+
+
+def test_a_bad_loss_or_a_taken_port_names_the_argument_and_for_simulate_its_flag(finger: MarkerModel, capsys) -> None:
+    data, _ = simulate(finger, seconds=0.1, rate=100)
+    with pytest.raises(MarkerDataError, match=r"^loss: -0\.5 is not a probability in \[0, 1\]$"):
+        NatNetServer(data, loss=-0.5)
+    with NatNetServer(data) as taken:
+        port = taken.command_port
+        with pytest.raises(MarkerDataError, match=rf"^url natnet://127\.0\.0\.1:{port}\?data=0: cannot listen \(.+\); pick other ports"):
+            NatNetServer(data, command_port=port).start()
+        assert main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.1", "--stream", f"natnet://127.0.0.1:{port}?data=0"]) == 2
+    assert capsys.readouterr().err.splitlines()[-1].startswith(f"error: --stream natnet://127.0.0.1:{port}?data=0: cannot listen (")

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from artic_est.body.model import MarkerModel
+from artic_est.cli import main
+from artic_est.errors import MarkerDataError
 from artic_est.sources.qtm import QtmSource
 from artic_est.sources.qtm_server import QtmServer, serve_qtm
 from artic_est.sources.sim import simulate
@@ -117,3 +119,14 @@ def test_serve_qtm_serves_one_client_to_the_end(recording) -> None:
     server.join(timeout=10)
     assert not server.is_alive()
     assert received == len(data) and result["stream"].ended and result["stream"].sent == len(data)
+
+
+def test_a_bad_loss_or_a_taken_port_names_the_argument_and_for_simulate_its_flag(recording, capsys) -> None:
+    data, _ = recording
+    with pytest.raises(MarkerDataError, match=r"^loss: 1\.5 is not a probability in \[0, 1\]$"):
+        QtmServer(data, loss=1.5)
+    with QtmServer(data) as taken:
+        with pytest.raises(MarkerDataError, match=rf"^url {taken.url}: cannot listen \(.+\); pick another port, or close the program"):
+            QtmServer(data, port=taken.port).start()
+        assert main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.1", "--stream", taken.url, "--loss", "0"]) == 2
+    assert capsys.readouterr().err.splitlines()[-1].startswith(f"error: --stream {taken.url}: cannot listen (")

@@ -231,7 +231,8 @@ def test_swaps_on_one_marker_name_the_fix_and_the_command_its_flag(tmp_path, cap
     with pytest.raises(MarkerDataError, match=r"^swaps: the model has 1 marker; a label swap needs two, give `swaps=0`$"):
         simulate(MarkerModel.from_urdf(urdf), seconds=0.1, swaps=1)
     assert main(["simulate", "--urdf", str(urdf), "--swaps", "1", "--out", str(tmp_path / "trial.npz")]) == 2
-    assert capsys.readouterr().err == "error: --swaps: the model has 1 marker; a label swap needs two, give --swaps 0\n"
+    error = capsys.readouterr().err.splitlines()[-1]  # after a first run's "compiling" notice
+    assert error == "error: --swaps: the model has 1 marker; a label swap needs two, give --swaps 0"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one_marker.urdf"]
 
 

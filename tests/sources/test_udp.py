@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from artic_est.body.model import MarkerModel
+from artic_est.cli import main
 from artic_est.errors import MarkerDataError
 from artic_est.publish.udp import decode_estimate
 from artic_est.sources.sim import simulate
@@ -152,8 +153,20 @@ def test_loopback_tracking_with_loss_and_garbage(finger: MarkerModel) -> None:
 
 @pytest.mark.parametrize("url", ["127.0.0.1:9870", "udp://127.0.0.1", "udp://:9870", "udp://127.0.0.1:99999", "tcp://127.0.0.1:1"])
 def test_bad_urls_are_one_line_errors(url: str) -> None:
-    with pytest.raises(MarkerDataError, match="udp://HOST:PORT"):
+    with pytest.raises(MarkerDataError, match=r"^url: .* is not a UDP address; write udp://HOST:PORT"):
         parse_udp_url(url)
+
+
+@pytest.mark.timeout(30)
+def test_a_taken_port_is_one_line_naming_the_url_and_for_track_its_flag(tmp_path, capsys) -> None:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        url = f"udp://127.0.0.1:{taken.getsockname()[1]}"
+        with pytest.raises(MarkerDataError, match=rf"^url {url}: cannot listen \(.+\); pick another port$"):
+            UdpSource(url, LABELS)
+        assert main(["track", "--config", str(INDEX_FINGER), "--source", url, "--out", str(tmp_path / "a.csv")]) == 2
+    assert capsys.readouterr().err.splitlines()[-1].startswith(f"error: --source {url}: cannot listen (")
+    assert list(tmp_path.iterdir()) == []
 
 
 def _read_until(stream, prefix: str, deadline: float) -> str:

@@ -86,4 +86,4 @@ def test_a_probability_outside_0_1_is_refused_naming_the_argument(finger: Marker
 )
 def test_the_simulate_command_names_its_flags_in_the_senders_errors(capsys, flags: list[str], says: str) -> None:
     assert main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.1", *flags]) == 2
-    assert capsys.readouterr().err.startswith(f"error: {says}")
+    assert capsys.readouterr().err.splitlines()[-1].startswith(f"error: {says}")  # after a first run's "compiling" notice
