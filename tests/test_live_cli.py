@@ -69,6 +69,16 @@ def test_track_unlabelled_points_from_a_simulated_motive(tmp_path, finger: Marke
     assert np.all(rmse(finger, tracked(out, finger), truth) <= 1.1 * rmse(finger, offline, truth))
 
 
+@pytest.mark.timeout(60)
+def test_points_without_labels_tracked_as_labelled_name_the_unlabelled_flag(tmp_path, finger: MarkerModel, capsys) -> None:
+    data, _ = simulate(finger, seconds=0.5, rate=240, seed=23)
+    with NatNetServer(data, realtime=False, labelled=False) as server:
+        url = server.url
+        assert main(["track", "--config", str(INDEX_FINGER), "--source", url, "--out", str(tmp_path / "a.csv")]) == 2
+    error = capsys.readouterr().err.splitlines()[-1]
+    assert error.startswith(f"error: --source {url}: the server describes no marker set") and error.endswith("(--unlabelled)")
+
+
 @pytest.mark.parametrize(
     ("argv", "says"),
     [
