@@ -128,5 +128,5 @@ def test_a_bad_loss_or_a_taken_port_names_the_argument_and_for_simulate_its_flag
     with QtmServer(data) as taken:
         with pytest.raises(MarkerDataError, match=rf"^url {taken.url}: cannot listen \(.+\); pick another port, or close the program"):
             QtmServer(data, port=taken.port).start()
-        assert main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.1", "--stream", taken.url, "--loss", "0"]) == 2
+        assert main(["simulate", "--config", str(INDEX_FINGER), "--seconds", "0.1", "--stream", taken.url]) == 2
     assert capsys.readouterr().err.splitlines()[-1].startswith(f"error: --stream {taken.url}: cannot listen (")
