@@ -236,7 +236,7 @@ def calibrate_recording(
     if times.shape != (len(markers),) or not np.all(np.isfinite(times)) or np.any(np.diff(times) < 0) or times[-1] <= times[0]:
         raise CalibrationError(
             f"times: give one non-decreasing time in s per frame ({len(markers)}), the recording's timestamps; "
-            "or calibrate from N frames (--frames N)"
+            "or calibrate from N frames (`frames=N`)"
         )
     # the start: the joint solve's estimate in the directions the data tell; the others (conventions) stay at the input's
     told = model.p + told_part(model, first.params - model.p, information=first.information)

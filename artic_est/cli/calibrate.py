@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .common import add_model_arguments, add_reading_arguments, command, load_model, read_recording
+from .common import add_model_arguments, add_reading_arguments, command, flag_names, load_model, read_recording
 
 DEFAULT_CALIBRATION_S = 60.0  # without --frames: the whole recording up to this long [s]
 
@@ -70,8 +70,9 @@ def run_calibrate(args: argparse.Namespace) -> int:
         elif isinstance(frames, int) and frames > len(data):
             print(f"warning: --frames {frames} is more than the recording's {len(data)} frames; using all of them", file=sys.stderr)
             frames = "all"
-        result = calibrate(model, data.markers, frames=frames, robust=args.robust, times=data.times,
-                           robust_scale_m=args.robust_scale, progress=calibration_progress)
+        with flag_names({"frames": "--frames"}):
+            result = calibrate(model, data.markers, frames=frames, robust=args.robust, times=data.times,
+                               robust_scale_m=args.robust_scale, progress=calibration_progress)
     finally:
         print(file=sys.stderr)
     print(result.summary())
