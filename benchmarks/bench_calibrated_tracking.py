@@ -53,7 +53,7 @@ import numpy as np  # noqa: E402
 from artic_est import MarkerData, simulate  # noqa: E402
 from artic_est.body.model import MarkerModel  # noqa: E402
 from artic_est.calibration import calibrate  # noqa: E402
-from artic_est.calibration.identifiability import told_part  # noqa: E402
+from artic_est.calibration.subjects import perturbed_subject  # noqa: E402
 from artic_est.cli import TUNE_SECONDS  # noqa: E402
 from artic_est.tracking.recording import track_recording, tracking_errors, tune_jerk_psd  # noqa: E402
 
@@ -104,24 +104,6 @@ def load_body(name: str) -> tuple[MarkerModel, float, str]:
     import third_party
 
     return third_party.allegro(), 0.002, f"Allegro right hand ({third_party.PACKAGE} {third_party.package_version()})"
-
-
-def perturbed_truth(model: MarkerModel, rng: np.random.Generator) -> np.ndarray:
-    """The subject: lengths 10-20 % off (random sign), offsets ~3.5 mm off, a fixed base ~5 mm / ~3 deg off.
-
-    Only in what markers can tell (`identifiability.told_part`): along the directions they cannot
-    (a lone marker turned about its joint with that joint's zero angle), a subject differs from the
-    config by a convention, an absolute angle offset no calibration can know (README, "What the
-    markers cannot tell").
-    """
-    prm = model.params
-    delta = np.zeros(len(model.p))
-    n_seg = prm.segments.stop - prm.segments.start
-    delta[prm.segments] = model.p[prm.segments] * rng.choice([-1, 1], n_seg) * rng.uniform(0.1, 0.2, n_seg)
-    delta[prm.offsets] = rng.normal(0.0, 0.0035, prm.offsets.stop - prm.offsets.start)
-    if prm.base.stop > prm.base.start:  # a fixed base; a floating one is tracked, not calibrated
-        delta[prm.base] = np.r_[rng.normal(0.0, 0.005, 3), rng.normal(0.0, 0.05, 3)]
-    return np.clip(model.p + told_part(model, delta), prm.lower, prm.upper)
 
 
 class Score:
@@ -321,7 +303,8 @@ def main() -> None:
         cases = {}
         rng_seed = {"finger": 0, "hand": 1, "thirdparty": 2}[body]
         cases["perturbed"] = run_case(
-            model, noise, lambda s, model=model, rng_seed=rng_seed: perturbed_truth(model, np.random.default_rng([rng_seed, s])),
+            model, noise,
+            lambda s, model=model, seed=rng_seed: perturbed_subject(model, np.random.default_rng([seed, s]), 0.0035, told_only=True),
             frames, conditions, args, False, log,
         )
         if not args.no_quickstart:

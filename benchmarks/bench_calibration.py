@@ -39,20 +39,10 @@ import numpy as np  # noqa: E402
 from artic_est.body.model import MarkerModel  # noqa: E402
 from artic_est.calibration import calibrate  # noqa: E402
 from artic_est.calibration.identifiability import frame_information  # noqa: E402
+from artic_est.calibration.subjects import perturbed_subject  # noqa: E402
 from artic_est.sources import simulate  # noqa: E402
 
 from timing import save_json  # noqa: E402
-
-
-def perturbed_truth(model: MarkerModel, rng: np.random.Generator) -> np.ndarray:
-    """The subject: lengths 10-20 % off the prior, offsets ~4 mm off, the base ~5 mm / ~3 deg off."""
-    prm = model.params
-    truth = model.p.copy()
-    n_seg = prm.segments.stop - prm.segments.start
-    truth[prm.segments] *= 1 + rng.choice([-1, 1], n_seg) * rng.uniform(0.1, 0.2, n_seg)
-    truth[prm.offsets] += rng.normal(0.0, 0.004, prm.offsets.stop - prm.offsets.start)
-    truth[prm.base] += np.r_[rng.normal(0.0, 0.005, 3), rng.normal(0.0, 0.05, 3)]
-    return truth
 
 
 def experiment(model: MarkerModel, truth: np.ndarray, frames: int, reps: int, noise: float, seed: int) -> dict:
@@ -144,7 +134,7 @@ def main() -> None:
     args = parser.parse_args()
 
     model = MarkerModel.from_plugin("index_finger")
-    truth = perturbed_truth(model, np.random.default_rng(args.seed))
+    truth = perturbed_subject(model, np.random.default_rng(args.seed))  # lengths 10-20 % off, offsets ~4 mm, base ~5 mm / ~3 deg
     warm_up = np.array([model.positions(model.random_configuration(np.random.default_rng(1))) for _ in range(20)])
     calibrate(model, warm_up)  # warm-up (numba)
 

@@ -22,6 +22,8 @@ the poses (`posterior`).
 
 Modules, each importing only those listed before it:
 
+    poses.py        many frames' poses at once: IK seeds, refinements, refits (couplings included)
+    identifiability.py  what the markers cannot tell: the directions left to the priors, told_part
     result.py       CalibrationResult and its summary; calibrated_model
     inputs.py       the marker array and the frames asked for, checked; the frames' IK seeds
     base_prior.py   a fixed base's prior re-centred where the markers put it
@@ -30,6 +32,10 @@ Modules, each importing only those listed before it:
     posterior.py    the parameters' posterior, bound and prior-decided flags
     diagnostics.py  marker noise, the residuals' noise level, joint motion, undetermined joints
     joint_solve.py  calibrate(), step by step
+    recording_passes.py  the whole-recording fit's filter passes (in lockstep) and their whitening
+    recording.py    the whole-recording fit (the filter's likelihood, Gauss-Newton in stages); calibrate_recording
+    refine.py       that fit on a recording to track, its prior a calibration's posterior
+    subjects.py     simulated subjects off the config (what a calibration should find)
 """
 
 from __future__ import annotations
