@@ -223,6 +223,19 @@ def identifiable_covariance(
     return 0.5 * (cov + cov.T)
 
 
+def filter_covariance(model: MarkerModel, told_information: Array, information: Array) -> Array:
+    """The covariance (P, P) a filter carries: the posterior along the directions both informations tell.
+
+    `told_information` (P, P) decides the calibration's directions (those it left to the priors are
+    the config's conventions, held); of those, the ones `information` (P, P) also tells keep its
+    posterior (e.g. a whole recording's, or the same frames' at the noise the residuals show).
+    """
+    moved, _ = identified_directions(model, told_information)
+    kept, ratios = identified_directions(model, information, covariance=moved @ moved.T)
+    cov = (kept / (1.0 + ratios)) @ kept.T
+    return 0.5 * (cov + cov.T)
+
+
 def told_part(model: MarkerModel, delta: npt.ArrayLike, qs: Array | None = None, information: Array | None = None) -> Array:
     """A parameter change delta (P,) without its components along the directions markers cannot tell.
 

@@ -223,7 +223,7 @@ def calibrate_recording(
     from ..sources.base import MarkerData
     from ..tracking.recording import tune_jerk_psd
     from . import DEFAULT_MIN_RANGE_RAD, _base_prior_from_data, _check_markers, calibrate, calibrated_model
-    from .identifiability import identified_directions, told_part
+    from .identifiability import filter_covariance, told_part
 
     start = wallclock.perf_counter()
     markers = _check_markers(model, markers)
@@ -254,20 +254,17 @@ def calibrate_recording(
     covariance = np.zeros_like(information)
     cov_free = np.linalg.inv(information[np.ix_(free, free)] + np.diag(1.0 / prm.std[free] ** 2))
     covariance[np.ix_(free, free)] = 0.5 * (cov_free + cov_free.T)
-    # the filter's: the posterior along the directions both the fit moved p in (the start told them) and the
-    # recording tells; the others are the config's conventions, held (a filter widened by their prior picks wrong branches)
-    moved, _ = identified_directions(begin, first.information)
-    kept, ratios = identified_directions(begin, information, covariance=moved @ moved.T)
-    filter_covariance = (kept / (1.0 + ratios)) @ kept.T
-    filter_covariance = 0.5 * (filter_covariance + filter_covariance.T)
+    # the filter's: along the directions the fit moved p in (the start told them) that the recording tells; the others
+    # are the config's conventions, held (a filter widened by their prior picks wrong branches)
+    filter_cov = filter_covariance(begin, first.information, information)
     return replace(
         first,
-        model=calibrated_model(work, fit.params, covariance, filter_covariance),
+        model=calibrated_model(work, fit.params, covariance, filter_cov),
         params=fit.params,
         std=np.sqrt(np.maximum(np.diag(covariance), 0.0)),
         covariance=covariance,
         information=information,
-        filter_covariance=filter_covariance,
+        filter_covariance=filter_cov,
         recording_frames=frames_used,
         solver_s=wallclock.perf_counter() - start,
         warnings=([base_warning] if base_warning else []) + first.warnings,
