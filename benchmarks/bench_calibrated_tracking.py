@@ -30,8 +30,12 @@ The two library calls sit in `calibrate_model` and `track` below, one place each
 passed to `track_recording(..., refine=True)`. `--frames all` is the whole-recording calibration
 (`calibrate(..., frames="all", times=...)`, what `artic-est calibrate` does by default).
 
+`--start-frames N` starts the whole-recording calibration from the joint solve on N frames instead of
+`recording_calibration.RECORDING_START_FRAMES` (200): on the hand plugin (seed 0, nominal) 800 brought
+the worst joint from 4.49x to 1.62x the true model, with a longer calibration (the joint solve's cost).
+
 Run: python benchmarks/bench_calibrated_tracking.py [--quick] [--bodies finger hand thirdparty]
-     [--frames 20 200 all] [--conditions ...] [--seconds 20] [--seeds 1] [--refine] [--save OUT.json]
+     [--frames 20 200 all] [--conditions ...] [--seconds 20] [--seeds 1] [--refine] [--start-frames N] [--save OUT.json]
 
 BLAS threads are set to 1 (OPENBLAS_NUM_THREADS, unless already set).
 """
@@ -50,7 +54,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from artic_est import MarkerData, simulate  # noqa: E402
+from artic_est import MarkerData, recording_calibration, simulate  # noqa: E402
 from artic_est.calibration import calibrate  # noqa: E402
 from artic_est.cli import TUNE_SECONDS  # noqa: E402
 from artic_est.identifiability import told_part  # noqa: E402
@@ -293,9 +297,17 @@ def main() -> None:
     )
     parser.add_argument("--no-consider", action="store_true", help="the filter takes the calibrated model as exact (track --no-consider)")
     parser.add_argument("--no-quickstart", action="store_true", help="skip the quick-start case (config = truth)")
+    parser.add_argument(
+        "--start-frames", type=int, metavar="N",
+        help=f"--frames all: the joint solve that starts it on N frames (default {recording_calibration.RECORDING_START_FRAMES})",
+    )
     parser.add_argument("--quick", action="store_true", help="a short run: finger, 20 and 200 frames, nominal and outliers (~1-2 min)")
     parser.add_argument("--save", metavar="OUT.json", help="write the results as JSON")
     args = parser.parse_args()
+    if args.start_frames is not None:
+        if args.start_frames <= 0:
+            raise SystemExit(f"--start-frames: {args.start_frames} is not a positive frame count; give e.g. 800")
+        recording_calibration.RECORDING_START_FRAMES = args.start_frames
     global CONSIDER
     CONSIDER = False if args.no_consider else None
     preset = QUICK if args.quick else DEFAULTS
@@ -309,6 +321,7 @@ def main() -> None:
 
     print(f"`python benchmarks/{os.path.basename(__file__)} {shlex.join(sys.argv[1:])}`\n")
     refine_note = (" --refine on" if args.refine else "") + (" --no-consider" if args.no_consider else "")
+    refine_note += f" Whole-recording start: {recording_calibration.RECORDING_START_FRAMES} frames."
     print(f"{args.seeds} seed(s); calibration recording {args.rom_seconds:g} s, tracking recordings {args.seconds:g} s, "
           f"{RATE_HZ:g} Hz; scores after {SETTLE_S:g} s; jerk model tuned per recording (maximum likelihood, first "
           f"{TUNE_SECONDS:g} s).{refine_note}\n")
@@ -355,7 +368,7 @@ def main() -> None:
                 "settings": {
                     "seeds": args.seeds, "seconds": args.seconds, "rom_seconds": args.rom_seconds, "rate_hz": RATE_HZ,
                     "frames": frames, "conditions": {c: CONDITIONS[c] for c in conditions}, "rom": ROM_SETTINGS,
-                    "refine": args.refine, "settle_s": SETTLE_S,
+                    "refine": args.refine, "settle_s": SETTLE_S, "start_frames": recording_calibration.RECORDING_START_FRAMES,
                 },
                 "units": "rmse in the tangent space: rad (joints, base rotation), m (base position)",
                 "results": results,
