@@ -31,8 +31,9 @@ passed to `track_recording(..., refine=True)`. `--frames all` is the whole-recor
 (`calibrate(..., frames="all", times=...)`, what `artic-est calibrate` does by default).
 
 `--start-frames N` starts the whole-recording calibration from the joint solve on N frames instead of
-`recording_calibration.RECORDING_START_FRAMES` (200): on the hand plugin (seed 0, nominal) 800 brought
-the worst joint from 4.49x to 1.62x the true model, with a longer calibration (the joint solve's cost).
+`recording_calibration.RECORDING_START_FRAMES` (200): on the hand plugin (nominal) 800 brought the worst
+joint from 4.49x to 1.62x the true model on seed 0 (2.28x, little_dip, pooled over seeds 0-1), the
+joint solve 5.8x longer (175 s against 30 s).
 
 Run: python benchmarks/bench_calibrated_tracking.py [--quick] [--bodies finger hand thirdparty]
      [--frames 20 200 all] [--conditions ...] [--seconds 20] [--seeds 1] [--refine] [--start-frames N] [--save OUT.json]
