@@ -141,19 +141,20 @@ def smooth(model: MarkerModel, data: MarkerData):
         return None, f"LinAlgError: {error}"
 
 
-def bench_real(config: str, frames, loo_smooth: bool) -> dict:
+def bench_real(config: str, frames, loo_smooth: bool, consider: bool = True, keep_conventions: bool = True) -> dict:
     model0 = MarkerModel.from_yaml(PLUGIN / config)
     start = time.perf_counter()
     data = read_markers(REAL, names=model0.marker_names)
     read_s = time.perf_counter() - start
     start = time.perf_counter()
-    calib = calibrate(model0, data.markers, frames=frames, times=data.times)  # frames "all": the whole recording
+    # frames "all": the whole recording
+    calib = calibrate(model0, data.markers, frames=frames, times=data.times, keep_conventions=keep_conventions)
     calib_s = time.perf_counter() - start
     start = time.perf_counter()
     model, jerk_scale = tune_jerk_psd(calib.model, data.head(20.0))  # as `artic-est track` does; keeps the couplings
     tune_s = time.perf_counter() - start
     start = time.perf_counter()
-    filtered, _ = track_recording(model, data)
+    filtered, _ = track_recording(model, data, consider=consider)
     filter_s = time.perf_counter() - start
     start = time.perf_counter()
     smoothed, smoother_error = smooth(model, data)
@@ -162,6 +163,8 @@ def bench_real(config: str, frames, loo_smooth: bool) -> dict:
     result = {
         "config": config,
         "loo_smooth": loo_smooth,
+        "consider": consider,
+        "keep_conventions": keep_conventions,
         "frames": len(data),
         "calibration_frames": frames,
         "read_s": read_s,
@@ -186,7 +189,7 @@ def bench_real(config: str, frames, loo_smooth: bool) -> dict:
         hidden = data.markers.copy()
         hidden[:, i] = np.nan
         held_out = MarkerData(data.times, hidden, data.labels, data.rate)
-        filt, _ = track_recording(model, held_out)
+        filt, _ = track_recording(model, held_out, consider=consider)
         smoothed_held_out = smooth(model, held_out)[0] if loo_smooth else None
         row = {}
         ik = seed_poses(model, hidden)  # per-frame IK on the same calibrated model, the other markers
@@ -248,6 +251,10 @@ def main() -> None:
     parser.add_argument("--frames", type=lambda v: v if v == "all" else int(v), default=50,
                         help="calibration frames of the real recording, or all (the whole recording; default 50)")
     parser.add_argument("--loo-smooth", action="store_true", help="leave-one-out with the smoother too (slower)")
+    parser.add_argument("--no-consider", action="store_true", help="track as if the calibrated model were exact (track --no-consider)")
+    parser.add_argument("--no-keep-conventions", action="store_true",
+                        help="--frames N: keep the joint solve's moves along the directions left to the priors "
+                        "(calibrate(keep_conventions=False))")
     parser.add_argument("--blas-threads", default=None, help="OPENBLAS_NUM_THREADS (default 1; read before numpy loads)")
     parser.add_argument("--save", metavar="FILE", help="write the results as JSON")
     args = parser.parse_args()
@@ -272,7 +279,7 @@ def main() -> None:
     if "real" in parts:
         out["real"] = []
         for config in ("glove.yaml", "glove_coupled.yaml"):
-            r = bench_real(config, args.frames, args.loo_smooth)
+            r = bench_real(config, args.frames, args.loo_smooth, not args.no_consider, not args.no_keep_conventions)
             print_real(r)
             out["real"].append(r)
     if args.save:
