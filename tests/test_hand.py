@@ -1,4 +1,5 @@
-"""The whole hand (plugins/hand, urdf/hand.urdf): Jacobians, check, simulated tracking and calibration, the real glove.
+"""The whole hand (plugins/hand, urdf/hand.urdf): Jacobians, check, simulated tracking, the real glove (its calibration:
+tests/calibration).
 
 Bounds below were measured on these seeds and carry a margin; each names what it bounds.
 """
@@ -9,29 +10,18 @@ import numpy as np
 import pytest
 
 from artic_est.body.model import MarkerModel
-from artic_est.calibration import calibrate
 from artic_est.cli import main
-from artic_est.sources import read_markers
 from artic_est.sources.sim import simulate
 from artic_est.tracking.recording import track_recording, tracking_errors
 
 from conftest import ROOT, assert_close
+from hands import FINGERS, GLOVE, GLOVE_COUPLED, HAND, SETTLE_S, TRACKING_RMSE_DEG, dip_pip_gap, glove_calibrated, rmse_by_class
 
-HAND = ROOT / "plugins" / "hand" / "model.yaml"
-GLOVE = ROOT / "plugins" / "hand" / "glove.yaml"
-GLOVE_COUPLED = ROOT / "plugins" / "hand" / "glove_coupled.yaml"
 HAND_URDF = ROOT / "urdf" / "hand.urdf"
-EXCERPT = ROOT / "tests" / "data" / "qualisys_glove_excerpt.tsv"
-FINGERS = ("index", "middle", "ring", "little")
 GLOVE_MARKERS = {"hand_top", "hand_left", "hand_right"} | {f"{f}_{k}" for f in FINGERS + ("thumb",) for k in ("middle", "tip")}
 
 FD_STEP = 1e-6
 JACOBIAN_TOL = 1e-6
-SETTLE_S = 0.5  # convergence time skipped before scoring
-# Filter RMSE bounds after SETTLE_S on a 4 s, 240 Hz, 3 mm, 10 % occlusion recording with the true
-# model [deg] (measured on seeds 0-5: at most 2.2, 3.3, 9.1, 18.8, 2.3, 7.4, 14.6; the DIP / IP are
-# seen by one distal marker ~11 mm from the joint, so 3 mm of noise is ~15 deg in a single frame).
-TRACKING_RMSE_DEG = {"mcp_abd": 4.0, "mcp_flex": 5.0, "_pip": 12.0, "_dip": 22.0, "thumb_cmc": 4.0, "thumb_mcp": 10.0, "thumb_ip": 18.0}
 BASE_RMSE = (0.002, np.radians(2.0))  # [m], [rad] (measured at most 1.3 mm, 1.1 deg)
 
 
@@ -128,18 +118,6 @@ def test_glove_configs_map_the_13_real_markers(path):
 # simulated whole-hand recordings ---------------------------------------------------------------
 
 
-def _rmse_by_class(model: MarkerModel, errors: np.ndarray) -> dict[str, float]:
-    names = model.tangent_names
-    rmse = np.sqrt(np.mean(errors**2, axis=0))
-    def of_class(key: str, joint: str) -> bool:
-        return key in joint and (key.startswith("thumb") or not joint.startswith("thumb"))
-
-    return {
-        key: float(np.degrees(max(rmse[names.index(j)] for j in model.joint_names if of_class(key, j))))
-        for key in TRACKING_RMSE_DEG
-    }
-
-
 @pytest.fixture(scope="module")
 def dense_track(hand):
     data, truth = simulate(hand, seconds=4.0, rate=240.0, noise=0.003, occlusion=0.1, seed=0)
@@ -151,7 +129,7 @@ def dense_track(hand):
 
 def test_whole_hand_tracking_within_bounds(hand, dense_track):
     _, errors, _ = dense_track
-    rmse = _rmse_by_class(hand, errors)
+    rmse = rmse_by_class(hand, errors)
     for key, bound in TRACKING_RMSE_DEG.items():
         assert rmse[key] <= bound, f"{key}: {rmse[key]:.1f} deg > {bound} deg"
     base = np.sqrt(np.mean(errors[:, :6] ** 2, axis=0))
@@ -175,60 +153,12 @@ def test_whole_hand_smoother_beats_the_filter(hand):
     assert scores[1] < 0.8 * scores[0]  # measured 3.8 deg against 7.2 deg
 
 
-def test_calibration_of_a_hand_25_percent_larger(hand):
-    """Every segment 25 % longer than the model and markers ~2 mm off: calibration from 20 frames.
-
-    Bounds (measured on seeds 0-2 in brackets): segment length RMS error <= 6 mm (2.9-3.7, from
-    9.4 initially); marker RMS residual of the tracked calibrated model <= 6.5 mm, the noise's own
-    3D RMS being 5.2 mm (5.1-5.2, from 9-10.4 uncalibrated); base <= 4 mm (1.6-2.4); MCP
-    abduction / flexion <= 15 deg (4-10) and thumb CMC <= 8 deg (2-4). PIP, DIP and IP angles are
-    not bounded here: with one marker per phalanx their absolute offsets follow the marker-offset
-    priors (the directions `check` reports), 14-46 deg off after this calibration.
-    """
-    rng = np.random.default_rng(0)
-    prm = hand.params
-    true = hand.p.copy()
-    true[prm.segments] *= 1.25
-    true[prm.offsets] += rng.normal(0.0, 0.002, prm.offsets.stop - prm.offsets.start)
-    data, _ = simulate(hand, seconds=3.0, rate=100.0, noise=0.003, seed=0, params=true)
-    result = calibrate(hand, data.markers, frames=20)
-    segment_error = (result.params - true)[prm.segments]
-    assert np.sqrt(np.mean(segment_error**2)) <= 0.006
-
-    test, truth = simulate(hand, seconds=3.0, rate=240.0, noise=0.003, occlusion=0.1, seed=100, params=true)
-    calibrated = result.model
-    track, _ = track_recording(calibrated, test)
-    predicted = np.array([calibrated.positions(q) for q in track.q])
-    assert np.sqrt(np.nanmean(np.sum((predicted - test.markers) ** 2, axis=2))) <= 0.0065
-    errors = tracking_errors(calibrated, track, truth.time, truth.q)[track.time >= SETTLE_S]
-    rmse = _rmse_by_class(calibrated, errors)
-    assert rmse["mcp_abd"] <= 15.0 and rmse["mcp_flex"] <= 15.0 and rmse["thumb_cmc"] <= 8.0
-    assert np.sqrt(np.mean(errors[:, :3] ** 2, axis=0)).max() <= 0.004
-
-
-def test_calibration_reports_each_distal_marker_about_its_joint(hand):
-    """Regression: the five exact null directions (each distal marker rotated about its DIP / IP axis)
-    are reported one per finger, as `check` lists them, not as arbitrary mixtures of the fingers."""
-    data, _ = simulate(hand, seconds=3.0, rate=100.0, noise=0.003, seed=2)
-    result = calibrate(hand, data.markers, frames=20)
-    invisible = [d for d in result.directions if d.ratio < 1e-6]
-    assert len(invisible) == 5, result.unidentified
-    joints = {"thumb": "thumb_ip"} | {f: f"{f}_dip" for f in FINGERS}
-    for finger, joint in joints.items():
-        (direction,) = [d for d in invisible if d.parameters[0][0].startswith(f"{finger}_distal.")]
-        assert {name for name, _ in direction.parameters} <= {f"{finger}_distal.x", f"{finger}_distal.z"}  # in the flexion plane
-        assert direction.joints == (joint,)
-        assert all(result.prior_decided[hand.params.index(name)] for name, _ in direction.parameters)
-
-
 # the real glove recording (an excerpt: 200 frames at 100 Hz, mm) --------------------------------
 
 
-@pytest.fixture(scope="module")
-def glove_calibrated():
-    glove = MarkerModel.from_yaml(GLOVE)
-    data = read_markers(EXCERPT, names=glove.marker_names)
-    return glove, data, calibrate(glove, data.markers, frames=15)
+@pytest.fixture(scope="module", name="glove_calibrated")
+def glove_calibrated_fixture():
+    return glove_calibrated()
 
 
 def test_glove_reads_the_real_excerpt(glove_calibrated):
@@ -258,27 +188,6 @@ def test_glove_tracking_on_the_real_excerpt_fits_every_marker(glove_calibrated):
     assert _marker_rms(result.model, track, data.markers).max() <= 0.006
 
 
-def _coupling_gap(model: MarkerModel, qs: np.ndarray) -> float:
-    """Mean |DIP - 0.667 PIP| [rad] over the four fingers and poses qs (N, nq)."""
-    angles = np.array([model.joint_values(q) for q in qs])
-    pip = angles[:, [model.joint_names.index(f"{f}_pip") for f in FINGERS]]
-    dip = angles[:, [model.joint_names.index(f"{f}_dip") for f in FINGERS]]
-    return float(np.mean(np.abs(dip - 0.667 * pip)))
-
-
-def test_glove_calibration_with_couplings_keeps_them(glove_calibrated):
-    """glove_coupled.yaml on the same 15 frames: the calibrated poses keep DIP ≈ 2/3 PIP (measured gap 0.06 deg
-    against 23 deg uncoupled, where the markers leave the PIP/DIP split to chance), the fit stays as good,
-    and the estimates change (the couplings decide the split the markers do not)."""
-    glove, data, plain = glove_calibrated
-    coupled = MarkerModel.from_yaml(GLOVE_COUPLED)
-    result = calibrate(coupled, data.markers, frames=plain.frames)
-    assert _coupling_gap(coupled, result.q) < 0.1 * _coupling_gap(glove, plain.q)
-    assert result.rms_m.max() <= 0.002
-    assert np.max(np.abs(result.params - plain.params)) > 1e-4  # [m]
-    assert not {f"{f}_dip" for f in FINGERS} & set(result.undetermined)
-
-
 def test_glove_coupling_pulls_dip_towards_two_thirds_of_pip(glove_calibrated):
     _, data, result = glove_calibrated
     coupled = MarkerModel.from_yaml(GLOVE_COUPLED).with_params(result.params)
@@ -286,5 +195,5 @@ def test_glove_coupling_pulls_dip_towards_two_thirds_of_pip(glove_calibrated):
     for model in (result.model, coupled):
         track, _ = track_recording(model, data)
         assert _marker_rms(model, track, data.markers).max() <= 0.008
-        gaps.append(_coupling_gap(model, track.q))
+        gaps.append(dip_pip_gap(model, track.q))
     assert gaps[1] < gaps[0]

@@ -22,6 +22,7 @@ from artic_est.calibration.poses import (
     select_frames,
 )
 from artic_est.config import CouplingConfig
+from artic_est.tracking.ekf import coupling_rows
 
 from conftest import CHAIN, CHAIN_FLOATING, assert_close
 
@@ -182,3 +183,22 @@ def test_select_frames_takes_every_frame_when_asked_for_as_many(n):
     qs = random_poses(model, 30, np.random.default_rng(9))
     frames, fitted = select_frames(model, marker_positions(model, qs), n=n)
     assert frames.tolist() == list(range(30)) and fitted.shape == qs.shape
+
+
+def test_coupling_residuals_are_the_filters_rows_on_the_tangent_space():
+    """`poses.Couplings` against `ekf.coupling_rows` · (q ⊖ zero) / std, a continuous and a prismatic joint included."""
+    config = MarkerModel.from_yaml(CHAIN).config
+    couplings = (CouplingConfig("j_cont", "j_rev", -0.5, 0.2), CouplingConfig("j_pri", "j_cont", 0.01, 0.003))
+    model = MarkerModel(dataclasses.replace(config, couplings=couplings))
+    rows, variance = coupling_rows(model)
+    rng = np.random.default_rng(16)
+    qs = np.array([model.random_configuration(rng) for _ in range(8)])
+    expected = np.array([rows @ model.difference(model.neutral(), q) for q in qs]) / np.sqrt(variance)
+    assert_close(Couplings(model).residuals(qs), expected, atol=1e-12)
+    assert_close(Couplings(model).jacobian, rows / np.sqrt(variance)[:, None], atol=0.0)
+
+
+def test_farthest_point_sampling_is_spread():
+    features = np.concatenate([np.zeros((50, 2)), np.eye(2), -np.eye(2)])
+    picked = farthest_point_sampling(features, 5)
+    assert sorted(picked.tolist())[1:] == [50, 51, 52, 53]

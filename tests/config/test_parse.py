@@ -1,5 +1,5 @@
 """parse_config (config/parse.py), through load_config: every documented config mistake gives one line naming the file,
-the key and the fix."""
+the key and the fix; a calibrated YAML's edited covariance too."""
 
 from __future__ import annotations
 
@@ -8,11 +8,14 @@ from pathlib import Path
 import pytest
 import yaml
 
+from artic_est.body.model import MarkerModel
 from artic_est.cli import main
 from artic_est.config import load_config
 from artic_est.errors import ConfigError
+from artic_est.files.angles import write_calibrated_yaml
 
 from conftest import INDEX_FINGER, INDEX_FINGER_URDF
+from subjects import scenario
 
 
 def _write(tmp_path: Path, data: dict | str) -> Path:
@@ -117,3 +120,37 @@ def test_cli_reports_config_errors_in_one_line_with_exit_2(tmp_path, capsys):
     assert main(["check", "--config", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "did you mean 'markers'" in err
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+@pytest.fixture(scope="module", name="scenario")
+def scenario_fixture(finger):
+    return scenario(finger)
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda c: c["covariance"][0].__setitem__(1, c["covariance"][0][1] + 1e-3), "not symmetric"),
+        (lambda c: c["covariance"].__setitem__(0, [-1.0] + c["covariance"][0][1:]), "not positive semi-definite"),
+        (lambda c: c["covariance"].pop(), "list of rows"),
+        (lambda c: c["parameter_names"].__setitem__(0, "pip_flex.lenght"), "not a parameter of this model"),
+        (lambda c: c.pop("parameter_names"), "calibration.parameter_names"),
+    ],
+    ids=["asymmetric", "indefinite", "wrong shape", "unknown name", "no names"],
+)
+def test_a_bad_covariance_is_refused_in_one_line(scenario, finger, tmp_path, edit, message):
+    _, result, _, _ = scenario
+    path = tmp_path / "calib.yaml"
+    write_calibrated_yaml(path, result, finger.config)
+    data = yaml.safe_load(path.read_text())
+    edit(data["calibration"])
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as err:
+        MarkerModel.from_yaml(path)
+    text = str(err.value)
+    assert message in text and str(path) in text and "\n" not in text

@@ -1,4 +1,5 @@
-"""Results out (io.py): the angles CSV / NPZ and the calibrated YAML read back, and bad paths refused before writing."""
+"""Results out (files/angles.py): the angles CSV / NPZ and the calibrated YAML read back (calibrated again), written
+atomically, and bad paths refused before writing."""
 
 from __future__ import annotations
 
@@ -16,7 +17,8 @@ from artic_est.files.angles import angle_columns, calibrated_config_dict, write_
 from artic_est.plots import read_angles
 from artic_est.tracking.recording import Track
 
-from conftest import CHAIN, CHAIN_FLOATING, assert_close
+from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
+from subjects import calibrated_finger
 
 CSV_RTOL = 1e-8  # the CSV keeps 9 significant digits
 
@@ -186,3 +188,55 @@ def test_a_calibrated_yaml_that_would_not_load_back_is_not_written(coupled_resul
     (tmp_path / "folder.yaml").mkdir()
     with pytest.raises(ArticError, match="is a folder"):
         write_calibrated_yaml(tmp_path / "folder.yaml", result)
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+@pytest.fixture(scope="module")
+def calibrated(finger):
+    return calibrated_finger(finger)
+
+
+def test_yaml_round_trip(finger, calibrated, tmp_path):
+    _, result = calibrated
+    path = tmp_path / "sub" / "calib.yaml"
+    path.parent.mkdir()
+    write_calibrated_yaml(path, result, finger.config)
+    loaded = MarkerModel.from_yaml(path)
+    prm = loaded.params
+    assert prm.names == finger.params.names
+    assert_close(loaded.base_pose().homogeneous, finger.with_params(result.params).base_pose().homogeneous, atol=1e-6)
+    rest = slice(prm.segments.start, None)
+    assert_close(loaded.p[rest], result.params[rest], atol=1e-6)
+    assert_close(loaded.params.std[prm.segments], result.std[prm.segments], atol=0, rtol=5e-3)
+    offsets = result.std[prm.offsets].reshape(-1, 3).max(axis=1)
+    assert_close(loaded.params.std[prm.offsets].reshape(-1, 3)[:, 0], offsets, rtol=5e-3)
+    assert_close(loaded.params.std[3:6], result.model.params.std[3:6], rtol=5e-3)
+    assert loaded.config.joints == finger.config.joints and loaded.config.jerk_psd == finger.config.jerk_psd
+    assert_close(loaded.marker_std, result.marker_std_m, rtol=5e-3)  # the noise the residuals measured
+    assert_close(loaded.param_covariance, result.model.param_covariance, atol=1e-12, rtol=1e-6)
+    block = loaded.config.calibration
+    assert_close(list(block["marker_std_prior_m"].values()), finger.marker_std)
+    assert block["frames"] == result.frames.tolist()
+    assert set(block["rms_m"]) == set(finger.marker_names)
+    assert block["unidentified"] == result.unidentified and block["warnings"] == result.warnings
+    assert {"cost", "solver_s"} <= set(block)
+    text = yaml.safe_load(path.read_text())
+    assert not text["urdf"].startswith("/") and (path.parent / text["urdf"]).resolve() == finger.config.urdf  # relative to the file
+    # the calibrated file calibrates again: its posterior is the new prior
+    again = calibrate(loaded, calibrated[0], frames=result.frames)
+    assert np.all(again.std[loaded.params.std > 0] <= loaded.params.std[loaded.params.std > 0] * (1 + 1e-9))
+
+
+def test_yaml_write_is_atomic(calibrated, tmp_path):
+    _, result = calibrated
+    with pytest.raises(Exception, match="does not exist"):
+        write_calibrated_yaml(tmp_path / "missing" / "calib.yaml", result)
+    target = tmp_path / "calib.yaml"
+    target.write_text("old")
+    write_calibrated_yaml(target, result)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["calib.yaml"]  # no temporary left behind
+    assert "calibration:" in target.read_text()
