@@ -1,17 +1,28 @@
 """What the markers can tell (identifiability.py): the prior-decided directions held in the filter's covariance, one per
-finger on the whole hand.
+finger on the whole hand; the told part of a change, the identified directions, the prior's square root.
 """
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
+from artic_est.calibration.identifiability import (
+    DEFAULT_THRESHOLD,
+    INVISIBLE,
+    frame_information,
+    identified_directions,
+    prior_root,
+    spanning_poses,
+    told_part,
+)
+from artic_est.calibration.poses import marker_positions, seed_poses
 from artic_est.sources import simulate
 
-from conftest import INDEX_FINGER
+from conftest import INDEX_FINGER, assert_close
 from hands import FINGERS, HAND
 from subjects import scenario
 
@@ -53,3 +64,58 @@ def test_calibration_reports_each_distal_marker_about_its_joint(hand):
         assert {name for name, _ in direction.parameters} <= {f"{finger}_distal.x", f"{finger}_distal.z"}  # in the flexion plane
         assert direction.joints == (joint,)
         assert all(result.prior_decided[hand.params.index(name)] for name, _ in direction.parameters)
+
+
+def whitened(model: MarkerModel, information: np.ndarray) -> np.ndarray:
+    """The data's information (P, P) in prior-std units, S I S (S = diag(prior std)): the data/prior ratios."""
+    std = model.params.std
+    return std[:, None] * information * std[None, :]
+
+
+def test_told_part_removes_a_change_the_markers_cannot_see_and_keeps_a_told_one(finger):
+    """Along an invisible direction the markers moved by the change fit at the old parameters (the poses absorb it):
+    told_part removes that change, and keeps one along a told direction, which the poses cannot absorb."""
+    information = frame_information(finger, finger.p, spanning_poses(finger, 50))
+    ratios, vectors = np.linalg.eigh(whitened(finger, information))
+    assert ratios[0] < INVISIBLE and ratios[-1] > DEFAULT_THRESHOLD
+    std = finger.params.std
+    unseen, seen = 0.2 * std * vectors[:, 0], 0.2 * std * vectors[:, -1]  # a fifth of a prior std each
+    assert np.abs(told_part(finger, unseen, information=information)).max() < 1e-9 * np.abs(unseen).max()
+    assert_close(told_part(finger, seen, information=information), seen, atol=1e-9 * np.abs(seen).max())
+    assert_close(told_part(finger, seen + 3.0 * unseen, information=information), seen, atol=1e-9 * np.abs(seen).max())
+    poses = spanning_poses(finger, 10, seed=3)
+    for change, fits in ((unseen, True), (seen, False)):
+        moved = marker_positions(finger.with_params(finger.p + change), poses)
+        worst = np.abs(marker_positions(finger, seed_poses(finger, moved)) - moved).max()  # [m]
+        assert (worst < 2e-4) == fits, worst  # measured 0.07 mm (second order) and 10.7 mm
+
+
+def test_identified_directions_are_one_prior_std_each_and_leave_only_what_the_priors_decide(finger):
+    information = frame_information(finger, finger.p, spanning_poses(finger))
+    directions, ratios = identified_directions(finger, information)
+    scaled = directions / finger.params.std[:, None]  # in prior stds
+    assert_close(scaled.T @ scaled, np.eye(len(ratios)), atol=1e-12)
+    assert_close(directions.T @ information @ directions, np.diag(ratios), atol=1e-9 * ratios.max())
+    assert ratios.min() >= DEFAULT_THRESHOLD
+    rest = scipy.linalg.null_space(scaled.T)  # the prior-whitened complement
+    assert rest.shape[1] == len(finger.p) - len(ratios) >= 2
+    assert np.linalg.eigvalsh(rest.T @ whitened(finger, information) @ rest).max() < DEFAULT_THRESHOLD
+    # with a prior covariance of rank 5: directions in its range only, each one std of it
+    root = directions[:, :5] * np.linspace(0.5, 2.0, 5)
+    prior = root @ root.T
+    within, within_ratios = identified_directions(finger, information, covariance=prior)
+    assert 1 <= within.shape[1] <= 5 and within_ratios.min() >= DEFAULT_THRESHOLD
+    assert_close(within - root @ np.linalg.lstsq(root, within, rcond=None)[0], 0.0, atol=1e-12)
+    assert_close(within.T @ np.linalg.pinv(prior) @ within, np.eye(within.shape[1]), atol=1e-6)
+
+
+def test_prior_root_squares_to_the_prior_covariance(finger):
+    root = prior_root(finger)
+    assert root.shape == (len(finger.p), int(np.sum(finger.params.std > 0)))
+    assert_close(root @ root.T, np.diag(finger.params.std**2), atol=0.0)
+    rng = np.random.default_rng(4)
+    factor = rng.normal(size=(len(finger.p), 6)) * finger.params.std[:, None]
+    covariance = factor @ factor.T  # rank 6
+    root = prior_root(finger, covariance)
+    assert root.shape[1] == 6
+    assert_close(root @ root.T, covariance, atol=1e-12 * np.abs(covariance).max())
