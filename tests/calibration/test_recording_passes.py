@@ -1,15 +1,18 @@
-"""The whole-recording fit's filter passes (recording_passes.py): forked equals serial, a gated marker counted at the gate."""
+"""The whole-recording fit's filter passes (recording_passes.py): forked equals serial, a gated marker counted at the gate,
+the innovations' whitening against a frame-by-frame computation."""
 
 from __future__ import annotations
 
 import copy
 
+import numpy as np
 import pytest
+import scipy.linalg
 
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.calibration.recording import fit_recording
-from artic_est.calibration.recording_passes import _run
+from artic_est.calibration.recording_passes import _run, _Whitening
 from artic_est.sources import simulate
 from artic_est.tracking.ekf import JerkEKF
 
@@ -59,3 +62,29 @@ def test_the_fits_likelihood_counts_a_gated_marker_as_one_at_the_gate(finger):
     (_, used, used_own), (_, gated, gated_own) = change(inside), change(outside)
     assert abs(gated - used) < 1.0
     assert used_own - gated_own > 3.0  # the filter's own log-likelihood jumps there
+
+
+def test_whitening_is_each_frames_innovation_over_the_cholesky_root_of_its_s(finger):
+    """`_Whitening` (frames grouped by their marker count, batched) against a frame-by-frame computation from the run's
+    own P, H and R: of the run's predictions, each frame's squared norm the filter's NIS; of other predictions too."""
+    data, _ = simulate(finger, seconds=1.0, rate=240.0, noise=0.003, occlusion=0.2, seed=4)
+    run = _run(finger, data.times, data.markers, True)
+    whitening = _Whitening(run, data.markers)
+    filtered = JerkEKF(finger)
+    nis = np.array([filtered.step(t, frame).nis for t, frame in data])
+    other = run.predicted + np.random.default_rng(5).normal(0.0, 0.002, run.predicted.shape)
+    frames, direct, direct_other = [], [], []
+    for k in range(len(data)):
+        used = np.flatnonzero(run.used[k])
+        if used.size == 0:
+            continue
+        h = run.jacobians[k, used].reshape(-1, finger.nv)
+        root = np.linalg.cholesky(h @ run.p_qq[k] @ h.T + np.diag(np.repeat(run.variance[used], 3)))
+        frames.append(k)
+        for predicted, out in ((run.predicted, direct), (other, direct_other)):
+            out.append(scipy.linalg.solve_triangular(root, (data.markers[k, used] - predicted[k, used]).ravel(), lower=True))
+    assert len(np.unique([len(d) for d in direct])) >= 3  # frames with different marker counts: several groups
+    assert_close(whitening.residuals(run.predicted), np.concatenate(direct), atol=1e-12)
+    assert_close(whitening.residuals(other), np.concatenate(direct_other), atol=1e-12)
+    assert_close([d @ d for d in direct], nis[frames], atol=1e-9)
+    assert whitening.size == 3 * int(run.used.sum())
