@@ -1,5 +1,5 @@
 """A calibration's diagnostics (diagnostics.py): a joint that barely moves, joints the markers cannot determine, the
-residuals' noise level, each marker's noise.
+residuals' noise level, each marker's noise; a joint's motion beyond its pose noise.
 """
 
 from __future__ import annotations
@@ -12,6 +12,7 @@ import yaml
 
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
+from artic_est.calibration.diagnostics import _joint_motion, _joint_spans, _undetermined_joints
 from artic_est.files.angles import write_calibrated_yaml
 from artic_est.sources import simulate
 
@@ -95,3 +96,19 @@ def test_calibration_reports_its_starting_values_and_the_markers_noise(finger):
     assert np.max(np.abs(result.params - result.initial)) > 1e-3
     assert_close(result.marker_std_m, noise, rtol=0.35)  # measured within 6-31 %
     assert_close(result.model.marker_std, np.maximum(result.marker_std_m, 0.5 * 0.003), rtol=1e-12)
+
+
+def test_joint_motion_is_the_spread_beyond_the_pose_noise(finger):
+    """Poses spread uniformly over 90 % of the limits move each joint by about that much; poses that are noise alone
+    about one point move nothing once their noise is given (3.5 std of it without)."""
+    rng = np.random.default_rng(21)
+    spans = _joint_spans(finger)
+    spread = np.array([finger.random_configuration(rng, 0.05) for _ in range(400)])
+    assert np.all(np.abs(_joint_motion(finger, spread, np.zeros(finger.nv)) - 0.9 * spans) < 0.05 * spans)
+    middle = 0.5 * (finger.lower + finger.upper)
+    noise_rad = 0.05
+    still = np.array([finger.integrate(middle, rng.normal(0.0, noise_rad, finger.nv)) for _ in range(400)])
+    assert np.all(_joint_motion(finger, still, np.full(finger.nv, noise_rad**2)) == 0.0)
+    assert_close(_joint_motion(finger, still, np.zeros(finger.nv)), np.sqrt(12.0) * noise_rad, rtol=0.1)
+    assert _undetermined_joints(finger, np.full(finger.nv, noise_rad**2)).tolist() == [False] * finger.nv
+    assert _undetermined_joints(finger, (spans / np.sqrt(12.0)) ** 2).all()  # as wide as a uniform spread over the limits
