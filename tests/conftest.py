@@ -1,4 +1,4 @@
-"""Shared fixtures and helpers: paths to the repo's models, a NaN-rejecting assert_close."""
+"""Shared fixtures and helpers: paths to the repo's models, a NaN-rejecting assert_close, the calibrations several folders share."""
 
 from __future__ import annotations
 
@@ -44,3 +44,19 @@ def opensim():
     opensim.Logger.removeFileSink()  # else an opensim.log in the working folder
     opensim.Logger.setLevelString("warn")
     return opensim
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    """`subjects.scenario`: the index finger's subject calibrated from 200 frames, another recording to track, its truth."""
+    from subjects import scenario
+
+    return scenario()
+
+
+@pytest.fixture(scope="module")
+def calibrated():
+    """`subjects.calibrated_finger`: noisy markers of a perturbed index finger and their calibration."""
+    from subjects import calibrated_finger
+
+    return calibrated_finger()

@@ -1,5 +1,6 @@
 """What the calibration tests share (tests/calibration, cli/test_calibrate, files/test_angles, config/test_parse): subjects
-whose parameters differ from the config, their recordings and calibrations, a track's score against its truth."""
+whose parameters differ from the config, their recordings and calibrations (conftest's `scenario` and `calibrated`
+fixtures), a track's score against its truth."""
 
 from __future__ import annotations
 
@@ -10,6 +11,8 @@ from artic_est.calibration import calibrate
 from artic_est.calibration.identifiability import told_part
 from artic_est.sources import simulate
 from artic_est.tracking.recording import track_recording, tracking_errors, tune_jerk_psd
+
+from conftest import INDEX_FINGER
 
 NOISE_M = 0.003
 
@@ -38,8 +41,9 @@ def recording(model: MarkerModel, truth: np.ndarray, n: int, rng: np.random.Gene
     return qs, np.array([true_model.positions(q) for q in qs])
 
 
-def calibrated_finger(finger: MarkerModel):
-    """Noisy markers (30, M, 3) [m] of a perturbed finger and their calibration (20 frames chosen)."""
+def calibrated_finger():
+    """Noisy markers (30, M, 3) [m] of a perturbed index finger and their calibration (20 frames chosen)."""
+    finger = MarkerModel.from_yaml(INDEX_FINGER)
     rng = np.random.default_rng(11)
     truth = perturbed_truth(finger, rng)
     _, clean = recording(finger, truth, 30, rng)
@@ -63,8 +67,9 @@ def subject(model: MarkerModel, seed: int = 3) -> np.ndarray:
     return model.p + told_part(model, delta)
 
 
-def scenario(finger: MarkerModel):
-    """The subject calibrated from 200 frames of one recording; a different recording to track, with its truth."""
+def scenario():
+    """The index finger's `subject` calibrated from 200 frames of one recording; a different recording to track, with its truth."""
+    finger = MarkerModel.from_yaml(INDEX_FINGER)
     truth = subject(finger)
     rom, _ = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=11, params=truth)
     result = calibrate(finger, rom.markers, frames=200)

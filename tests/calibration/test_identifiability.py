@@ -24,17 +24,11 @@ from artic_est.sources import simulate
 
 from conftest import INDEX_FINGER, assert_close
 from hands import FINGERS, HAND
-from subjects import scenario
 
 
 @pytest.fixture(scope="module")
 def finger() -> MarkerModel:
     return MarkerModel.from_yaml(INDEX_FINGER)
-
-
-@pytest.fixture(scope="module", name="scenario")
-def scenario_fixture(finger):
-    return scenario(finger)
 
 
 def test_covariance_keeps_only_what_the_markers_tell(scenario):

@@ -13,17 +13,12 @@ from artic_est.body.model import MarkerModel
 from artic_est.calibration import NOISE_FLOOR, calibrate, calibrated_model
 
 from conftest import CHAIN, INDEX_FINGER, assert_close
-from subjects import NOISE_M, perturbed_truth, recording, scenario, score
+from subjects import NOISE_M, perturbed_truth, recording, score
 
 
 @pytest.fixture(scope="module")
 def finger() -> MarkerModel:
     return MarkerModel.from_yaml(INDEX_FINGER)
-
-
-@pytest.fixture(scope="module", name="scenario")
-def scenario_fixture(finger):
-    return scenario(finger)
 
 
 def test_consider_widens_the_stds_towards_the_calibrations_error(scenario):

@@ -14,7 +14,7 @@ from artic_est.sources import MarkerData, read_markers, simulate, write_markers
 
 from batch_trials import same_calibration
 from conftest import INDEX_FINGER, assert_close
-from subjects import calibrated_finger, recording
+from subjects import recording
 
 
 def test_calibrate_writes_what_the_library_writes_and_prints_its_summary(tmp_path, capsys) -> None:
@@ -43,11 +43,6 @@ def test_a_bad_frame_count_is_refused_by_the_parser(tmp_path, capsys, frames: st
 @pytest.fixture(scope="module")
 def finger() -> MarkerModel:
     return MarkerModel.from_yaml(INDEX_FINGER)
-
-
-@pytest.fixture(scope="module")
-def calibrated(finger):
-    return calibrated_finger(finger)
 
 
 def test_cli_calibrate_round_trip(finger, calibrated, tmp_path, capsys):

@@ -15,7 +15,6 @@ from artic_est.errors import ConfigError
 from artic_est.files.angles import write_calibrated_yaml
 
 from conftest import INDEX_FINGER, INDEX_FINGER_URDF
-from subjects import scenario
 
 
 def _write(tmp_path: Path, data: dict | str) -> Path:
@@ -125,11 +124,6 @@ def test_cli_reports_config_errors_in_one_line_with_exit_2(tmp_path, capsys):
 @pytest.fixture(scope="module")
 def finger() -> MarkerModel:
     return MarkerModel.from_yaml(INDEX_FINGER)
-
-
-@pytest.fixture(scope="module", name="scenario")
-def scenario_fixture(finger):
-    return scenario(finger)
 
 
 @pytest.mark.parametrize(

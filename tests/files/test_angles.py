@@ -18,7 +18,6 @@ from artic_est.plots import read_angles
 from artic_est.tracking.recording import Track
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
-from subjects import calibrated_finger
 
 CSV_RTOL = 1e-8  # the CSV keeps 9 significant digits
 
@@ -193,11 +192,6 @@ def test_a_calibrated_yaml_that_would_not_load_back_is_not_written(coupled_resul
 @pytest.fixture(scope="module")
 def finger() -> MarkerModel:
     return MarkerModel.from_yaml(INDEX_FINGER)
-
-
-@pytest.fixture(scope="module")
-def calibrated(finger):
-    return calibrated_finger(finger)
 
 
 def test_yaml_round_trip(finger, calibrated, tmp_path):
