@@ -1,0 +1,49 @@
+"""`refine_on_recording` (refine.py, `track --refine`): a right model kept right, a 20-frame calibration rescued (ParameterEKF's
+own steps: tests/tracking/test_parameter_ekf.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from artic_est.body.model import MarkerModel
+from artic_est.calibration import calibrate
+from artic_est.sources import simulate
+
+from conftest import INDEX_FINGER
+from subjects import score, subject
+
+
+@pytest.fixture(scope="module")
+def finger() -> MarkerModel:
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+def test_refine_keeps_a_right_model_right(finger):
+    """The quick-start case (the config is the subject): calibrated from 200 frames of one recording,
+    refined and tracked on another, within 1.75x the true model's RMSE, 2σ coverage >= 0.85."""
+    rom, _ = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=21)
+    result = calibrate(finger, rom.markers, frames=200)
+    trial, truth = simulate(finger, seconds=8.0, rate=480.0, noise=0.003, occlusion=0.1, seed=22)
+    ideal, _ = score(finger, trial, truth)
+    refined, coverage = score(result.model, trial, truth, refine=True)
+    assert np.all(refined <= 1.75 * ideal + np.radians(0.2)), np.degrees([refined, ideal])  # measured 1.0-1.6x
+    assert coverage.min() >= 0.85
+
+
+def test_refine_on_the_tracked_recording_rescues_a_20_frame_calibration(finger):
+    """20 frames calibrate a subject 12 % off only roughly (here 2-6x the true model's RMSE); `track --refine`
+    (the filter-likelihood fit on the tracked recording, the calibration's posterior its prior) brings
+    every joint near the true model's accuracy with an honest σ (the benchmark, on 20 s: 1.0-1.3x)."""
+    truth = subject(finger)
+    rom, _ = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=31, params=truth)
+    result = calibrate(finger, rom.markers, frames=20)
+    trial, trial_truth = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=32, params=truth)
+    ideal, _ = score(finger.with_params(truth), trial, trial_truth)
+    rough, _ = score(result.model, trial, trial_truth)
+    refined, coverage = score(result.model, trial, trial_truth, refine=True)
+    assert np.max(rough / ideal) > 2.0  # what 20 frames leave (measured 1.9-5.5x)
+    assert np.all(refined <= 2.0 * ideal + np.radians(0.2)), np.degrees([refined, ideal, rough])  # measured 1.0-1.8x on 6 s
+    assert np.all(refined <= 0.6 * rough), np.degrees([refined, rough])
+    assert np.all((coverage >= 0.8) & (coverage <= 0.995)), coverage  # measured 0.83-0.92 on 6 s
