@@ -9,24 +9,13 @@ import numpy as np
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.calibration.identifiability import told_part
+from artic_est.calibration.subjects import perturbed_subject
 from artic_est.sources import simulate
 from artic_est.tracking.recording import track_recording, tracking_errors, tune_jerk_psd
 
 from conftest import INDEX_FINGER
 
 NOISE_M = 0.003
-
-
-def perturbed_truth(model: MarkerModel, rng: np.random.Generator) -> np.ndarray:
-    """True parameters: lengths 10-20 % off the prior, offsets ~4 mm off, the base a few mm / degrees off."""
-    prm = model.params
-    truth = model.p.copy()
-    n_seg = prm.segments.stop - prm.segments.start
-    truth[prm.segments] *= 1 + rng.choice([-1, 1], n_seg) * rng.uniform(0.1, 0.2, n_seg)
-    truth[prm.offsets] += rng.normal(0.0, 0.004, prm.offsets.stop - prm.offsets.start)
-    if not model.floating:
-        truth[prm.base] += np.r_[rng.normal(0.0, 0.005, 3), rng.normal(0.0, 0.05, 3)]
-    return truth
 
 
 def recording(model: MarkerModel, truth: np.ndarray, n: int, rng: np.random.Generator, margin: float = 0.05):
@@ -45,7 +34,7 @@ def calibrated_finger():
     """Noisy markers (30, M, 3) [m] of a perturbed index finger and their calibration (20 frames chosen)."""
     finger = MarkerModel.from_yaml(INDEX_FINGER)
     rng = np.random.default_rng(11)
-    truth = perturbed_truth(finger, rng)
+    truth = perturbed_subject(finger, rng)
     _, clean = recording(finger, truth, 30, rng)
     markers = clean + rng.normal(0.0, NOISE_M, clean.shape)
     return markers, calibrate(finger, markers)

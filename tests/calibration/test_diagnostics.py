@@ -13,11 +13,12 @@ import yaml
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.calibration.diagnostics import _joint_motion, _joint_spans, _undetermined_joints
+from artic_est.calibration.subjects import perturbed_subject
 from artic_est.files.angles import write_calibrated_yaml
 from artic_est.sources import simulate
 
 from conftest import INDEX_FINGER, assert_close
-from subjects import NOISE_M, perturbed_truth, recording, subject
+from subjects import NOISE_M, recording, subject
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +28,7 @@ def finger() -> MarkerModel:
 
 def test_barely_moving_joint_warns_and_keeps_the_prior(finger, tmp_path):
     rng = np.random.default_rng(3)
-    truth = perturbed_truth(finger, rng)
+    truth = perturbed_subject(finger, rng)
     true_model = finger.with_params(truth)
     qs = np.array([true_model.random_configuration(rng, 0.05) for _ in range(30)])
     qs[:, finger.joint_tangent_index("pip_flex")] = 0.5  # the PIP never moves
@@ -58,7 +59,7 @@ def test_joints_the_markers_cannot_determine_get_one_line_not_a_motion_warning(f
     assert near.name == "m7"
     model = MarkerModel(dataclasses.replace(config, markers=config.markers[:-1] + (near,)))
     rng = np.random.default_rng(14)
-    truth = perturbed_truth(model, rng)
+    truth = perturbed_subject(model, rng)
     truth[-3:] = near.offset
     _, clean = recording(model, truth, 30, rng)
     result = calibrate(model, clean + rng.normal(0.0, NOISE_M, clean.shape))
@@ -76,7 +77,7 @@ def test_residuals_off_the_configured_noise_are_reported_and_set_the_pose_noise(
     every joint is seen to move about as much as the truth does.
     """
     rng = np.random.default_rng(15)
-    truth = perturbed_truth(finger, rng)
+    truth = perturbed_subject(finger, rng)
     qs, clean = recording(finger, truth, 30, rng)
     result = calibrate(finger, clean + rng.normal(0.0, 0.001, clean.shape), frames=np.arange(30))
     assert 0.25 < result.noise_ratio < 0.45

@@ -9,12 +9,13 @@ import pytest
 
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
+from artic_est.calibration.subjects import perturbed_subject
 from artic_est.sources import simulate
 from artic_est.tracking.recording import track_recording, tracking_errors
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
 from hands import HAND, SETTLE_S, rmse_by_class
-from subjects import NOISE_M, perturbed_truth, recording
+from subjects import NOISE_M, recording
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +27,7 @@ def finger() -> MarkerModel:
 def test_recovers_identifiable_parameters_within_3_std(path):
     model = MarkerModel.from_yaml(path)
     rng = np.random.default_rng(1)
-    truth = perturbed_truth(model, rng)
+    truth = perturbed_subject(model, rng)
     _, clean = recording(model, truth, 30, rng)
     result = calibrate(model, clean + rng.normal(0.0, NOISE_M, clean.shape))
     free = model.params.std > 0
@@ -44,7 +45,7 @@ def test_recovers_identifiable_parameters_within_3_std(path):
 def test_missing_markers_are_used_for_what_they_show(finger):
     # (seed 5 put m6.z at 3.01 std once the poses' fits converged fully: over seeds 5-16 the largest |z| is 1.3-3.0)
     rng = np.random.default_rng(6)
-    truth = perturbed_truth(finger, rng)
+    truth = perturbed_subject(finger, rng)
     _, clean = recording(finger, truth, 40, rng)
     noisy = clean + rng.normal(0.0, NOISE_M, clean.shape)
     noisy[rng.random(noisy.shape[:2]) < 0.1] = np.nan
@@ -58,7 +59,7 @@ def test_missing_markers_are_used_for_what_they_show(finger):
 def test_calibration_leaves_the_input_model_unchanged(finger):
     rng = np.random.default_rng(7)
     before = finger.p.copy()
-    _, clean = recording(finger, perturbed_truth(finger, rng), 20, rng)
+    _, clean = recording(finger, perturbed_subject(finger, rng), 20, rng)
     calibrate(finger, clean)
     assert_close(finger.p, before, atol=0.0)
 

@@ -12,9 +12,10 @@ from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.calibration.posterior import _at_bound, _posterior
 from artic_est.calibration.problem import _Problem
+from artic_est.calibration.subjects import perturbed_subject
 
 from conftest import CHAIN_FLOATING, INDEX_FINGER, assert_close
-from subjects import NOISE_M, perturbed_truth, recording
+from subjects import NOISE_M, recording
 
 JACOBIAN_STEP = 1e-6
 
@@ -34,7 +35,7 @@ def test_spread_over_seeds_matches_reported_std(finger):
     their estimates stay at the prior, there is no spread to compare.
     """
     rng = np.random.default_rng(10)
-    truth = perturbed_truth(finger, rng)
+    truth = perturbed_subject(finger, rng)
     _, clean = recording(finger, truth, 20, rng)
     frames = np.arange(20)
     runs = [calibrate(finger, clean + np.random.default_rng(1000 + s).normal(0.0, NOISE_M, clean.shape), frames=frames) for s in range(30)]
@@ -61,7 +62,7 @@ def test_posterior_is_the_inverse_normal_matrix_of_every_row_by_finite_differenc
     config = MarkerModel.from_yaml(path).config
     model = MarkerModel(dataclasses.replace(config, markers=config.markers[:-1] + (dataclasses.replace(config.markers[-1], std=0.0),)))
     rng = np.random.default_rng(5)
-    qs, clean = recording(model, perturbed_truth(model, rng), 6, rng, margin=0.2)
+    qs, clean = recording(model, perturbed_subject(model, rng), 6, rng, margin=0.2)
     markers = clean + rng.normal(0.0, NOISE_M, clean.shape)
     markers[2, 1] = np.nan
     free = np.flatnonzero(model.params.std > 0)

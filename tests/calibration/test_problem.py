@@ -13,11 +13,12 @@ from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.calibration.poses import seed_poses
 from artic_est.calibration.problem import _Preconditioned, _Problem
+from artic_est.calibration.subjects import perturbed_subject
 from artic_est.config import CouplingConfig
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER
 from hands import FINGERS, GLOVE_COUPLED, dip_pip_gap, glove_calibrated
-from subjects import NOISE_M, perturbed_truth, recording
+from subjects import NOISE_M, recording
 
 JACOBIAN_STEP = 1e-6
 JACOBIAN_TOLERANCE = 1e-5  # inf-norm, residuals in noise units
@@ -48,7 +49,7 @@ def test_sparse_jacobian_matches_finite_differences(path):
     """The analytic sparse Jacobian of the whitened variables (z), coupling rows included, against central differences."""
     model = coupled_finger() if path == "coupled" else MarkerModel.from_yaml(path)
     rng = np.random.default_rng(8)
-    truth = perturbed_truth(model, rng)
+    truth = perturbed_subject(model, rng)
     qs, clean = recording(model, truth, 6, rng, margin=0.2)
     markers = clean + rng.normal(0.0, NOISE_M, clean.shape)
     markers[1, 0] = np.nan
@@ -81,7 +82,7 @@ def test_frame_jacobians_match_finite_differences_of_every_row(path):
     """
     model = coupled_finger() if path == "coupled" else MarkerModel.from_yaml(path)
     rng = np.random.default_rng(18)
-    qs, clean = recording(model, perturbed_truth(model, rng), 5, rng, margin=0.2)
+    qs, clean = recording(model, perturbed_subject(model, rng), 5, rng, margin=0.2)
     markers = clean + rng.normal(0.0, NOISE_M, clean.shape)
     markers[2, 1] = np.nan
     work = model.with_params(model.p)
@@ -133,7 +134,7 @@ def test_couplings_decide_what_the_markers_leave_open(finger):
     """
     coupled = coupled_finger()
     rng = np.random.default_rng(13)
-    truth = perturbed_truth(finger, rng)
+    truth = perturbed_subject(finger, rng)
     _, clean = recording(finger, truth, 30, rng)
     markers = clean + rng.normal(0.0, NOISE_M, clean.shape)
     markers[::2, finger.marker_names.index("m7")] = np.nan

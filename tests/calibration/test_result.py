@@ -11,9 +11,10 @@ import pytest
 
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import NOISE_FLOOR, calibrate, calibrated_model
+from artic_est.calibration.subjects import perturbed_subject
 
 from conftest import CHAIN, INDEX_FINGER, assert_close
-from subjects import NOISE_M, perturbed_truth, recording, score
+from subjects import NOISE_M, recording, score
 
 
 @pytest.fixture(scope="module")
@@ -39,7 +40,7 @@ def chain_result():
     """The chain (fixed base, lengths and offsets in m, the base rotation in rad) calibrated from 20 noisy frames."""
     model = MarkerModel.from_yaml(CHAIN)
     rng = np.random.default_rng(1)
-    _, clean = recording(model, perturbed_truth(model, rng), 20, rng)
+    _, clean = recording(model, perturbed_subject(model, rng), 20, rng)
     return calibrate(model, clean + rng.normal(0.0, NOISE_M, clean.shape))
 
 

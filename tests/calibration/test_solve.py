@@ -9,9 +9,10 @@ import pytest
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.calibration.solve import ROBUST_LOSSES, _robust_cost, _robust_weights
+from artic_est.calibration.subjects import perturbed_subject
 
 from conftest import INDEX_FINGER, assert_close
-from subjects import NOISE_M, perturbed_truth, recording
+from subjects import NOISE_M, recording
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +22,7 @@ def finger() -> MarkerModel:
 
 def test_robust_loss_resists_outliers(finger):
     rng = np.random.default_rng(102)
-    truth = perturbed_truth(finger, rng)
+    truth = perturbed_subject(finger, rng)
     _, clean = recording(finger, truth, 40, rng)
     noisy = clean + rng.normal(0.0, NOISE_M, clean.shape)
     frames = np.arange(40)
@@ -44,7 +45,7 @@ def test_robust_loss_resists_outliers(finger):
 
 def test_robust_loss_changes_nothing_without_outliers(finger):
     rng = np.random.default_rng(4)
-    truth = perturbed_truth(finger, rng)
+    truth = perturbed_subject(finger, rng)
     _, clean = recording(finger, truth, 20, rng)
     noisy = clean + rng.normal(0.0, NOISE_M, clean.shape)
     plain = calibrate(finger, noisy, frames=np.arange(20))
