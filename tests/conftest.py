@@ -60,3 +60,20 @@ def calibrated():
     from subjects import calibrated_finger
 
     return calibrated_finger()
+
+
+
+@pytest.fixture(scope="module")
+def finger():
+    """The index finger plugin's model (a module's own `finger` fixture takes precedence)."""
+    from artic_est.body.model import MarkerModel
+
+    return MarkerModel.from_yaml(INDEX_FINGER)
+
+
+@pytest.fixture(scope="module")
+def recording(finger):
+    """A 6 s simulated recording of `finger` (480 Hz, 3 mm noise, 10 % occlusion): (data, truth)."""
+    from artic_est.sources import simulate
+
+    return simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=3)

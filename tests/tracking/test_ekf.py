@@ -16,19 +16,8 @@ from artic_est.sources.sim import simulate
 from artic_est.tracking.ekf import JerkEKF
 from artic_est.tracking.recording import filter_recording
 
-from conftest import CHAIN_FLOATING, INDEX_FINGER, assert_close
+from conftest import CHAIN_FLOATING, assert_close
 from tracks import SETTLE_S, random_spd, scores, transition_matrix
-
-
-@pytest.fixture(scope="module")
-def finger() -> MarkerModel:
-    return MarkerModel.from_yaml(INDEX_FINGER)
-
-
-@pytest.fixture(scope="module")
-def recording(finger):
-    return simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=3)
-
 
 # kernels against textbook algebra --------------------------------------------------------------
 

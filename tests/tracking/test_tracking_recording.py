@@ -3,24 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
-from artic_est.body.model import MarkerModel
 from artic_est.sources.sim import simulate
 from artic_est.tracking.recording import filter_recording
 
-from conftest import INDEX_FINGER, assert_close
+from conftest import assert_close
 from tracks import scores
-
-
-@pytest.fixture(scope="module")
-def finger() -> MarkerModel:
-    return MarkerModel.from_yaml(INDEX_FINGER)
-
-
-@pytest.fixture(scope="module")
-def recording(finger):
-    return simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=3)
 
 
 def test_output_grid_at_the_prediction_rate(finger, recording):
