@@ -45,3 +45,15 @@ def test_names_load_on_first_use_and_not_before() -> None:
     before, after, kept = json.loads(result.stdout)
     assert before == [] and "artic_est.sources.files" in after and "artic_est.sources.sim" not in after
     assert kept
+
+
+def test_a_subpackage_loads_as_an_attribute() -> None:
+    """`import artic_est as ae; ae.tracking.ParameterEKF` (the README's spelling) in a fresh interpreter; other names stay errors."""
+    code = (
+        "import artic_est as ae\n"
+        "print(ae.tracking.ParameterEKF.__module__)\n"
+        "try:\n    ae.no_such_module\nexcept AttributeError:\n    print('refused')\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["artic_est.tracking.parameter_ekf", "refused"]
