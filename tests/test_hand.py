@@ -1,5 +1,5 @@
-"""The whole hand (plugins/hand, urdf/hand.urdf): Jacobians, check, simulated tracking, the real glove (its calibration:
-tests/calibration).
+"""The whole hand (plugins/hand, urdf/hand.urdf): check, simulated tracking, the real glove (its Jacobians:
+tests/body/test_model; its calibration: tests/calibration).
 
 Bounds below were measured on these seeds and carry a margin; each names what it bounds.
 """
@@ -20,22 +20,12 @@ from hands import FINGERS, GLOVE, GLOVE_COUPLED, HAND, SETTLE_S, TRACKING_RMSE_D
 HAND_URDF = ROOT / "urdf" / "hand.urdf"
 GLOVE_MARKERS = {"hand_top", "hand_left", "hand_right"} | {f"{f}_{k}" for f in FINGERS + ("thumb",) for k in ("middle", "tip")}
 
-FD_STEP = 1e-6
-JACOBIAN_TOL = 1e-6
 BASE_RMSE = (0.002, np.radians(2.0))  # [m], [rad] (measured at most 1.3 mm, 1.1 deg)
 
 
 @pytest.fixture(scope="module")
 def hand() -> MarkerModel:
     return MarkerModel.from_yaml(HAND)
-
-
-def _random_state(model: MarkerModel, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """A random pose (joints inside the limits, the base anywhere) and perturbed parameters."""
-    rng = np.random.default_rng(seed)
-    q = model.integrate(model.random_configuration(rng), np.r_[rng.normal(0, 0.2, 3), rng.normal(0, 1.5, 3), np.zeros(model.nv - 6)])
-    p = np.clip(model.p + rng.normal(0.0, 0.005, model.p.shape), model.params.lower, model.params.upper)
-    return q, p
 
 
 # the model -------------------------------------------------------------------------------------
@@ -65,34 +55,6 @@ def test_urdf_alone_gives_the_dense_marker_set(hand):
     assert bare.marker_names == hand.marker_names
     assert [m.link for m in bare.config.markers] == [m.link for m in hand.config.markers]
     assert_close([m.offset for m in bare.config.markers], [m.offset for m in hand.config.markers], atol=1e-12)
-
-
-@pytest.mark.parametrize("path", [HAND, GLOVE], ids=["dense", "glove"])
-@pytest.mark.parametrize("seed", [0, 1])
-def test_dh_dq_matches_finite_differences_on_the_manifold(path, seed):
-    model = MarkerModel.from_yaml(path)
-    q, p = _random_state(model, seed)
-    analytic = model.dh_dq(p, q)
-    numeric = np.stack(
-        [
-            (model.h(p, model.integrate(q, FD_STEP * e)) - model.h(p, model.integrate(q, -FD_STEP * e))) / (2 * FD_STEP)
-            for e in np.eye(model.nv)
-        ],
-        axis=-1,
-    )
-    assert analytic.shape == (model.n_markers, 3, 26)
-    assert np.abs(analytic - numeric).max() < JACOBIAN_TOL
-
-
-@pytest.mark.parametrize("path", [HAND, GLOVE], ids=["dense", "glove"])
-@pytest.mark.parametrize("seed", [0, 1])
-def test_dh_dp_matches_finite_differences(path, seed):
-    model = MarkerModel.from_yaml(path)
-    q, p = _random_state(model, seed)
-    analytic = model.dh_dp(p, q)
-    numeric = np.stack([(model.h(p + FD_STEP * e, q) - model.h(p - FD_STEP * e, q)) / (2 * FD_STEP) for e in np.eye(len(p))], axis=-1)
-    assert analytic.shape == (model.n_markers, 3, len(p))
-    assert np.abs(analytic - numeric).max() < JACOBIAN_TOL
 
 
 def test_check_plugin_hand_reports_the_prior_decided_directions(capsys):

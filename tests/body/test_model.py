@@ -1,4 +1,4 @@
-"""MarkerModel: Jacobians against finite differences on the manifold, markers, parameters."""
+"""MarkerModel: Jacobians against finite differences on the manifold (finger, chains, the hand and glove), markers, parameters."""
 
 from __future__ import annotations
 
@@ -8,10 +8,14 @@ import pytest
 from artic_est.body.model import MarkerModel
 from artic_est.body.plugins import plugin_names
 
-from conftest import INDEX_FINGER, INDEX_FINGER_URDF, MODELS, assert_close
+from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, INDEX_FINGER_URDF, MODELS, assert_close
+from hands import GLOVE, HAND
 
 FD_STEP = 1e-6
 JACOBIAN_TOL = 1e-6
+JACOBIAN_MODELS = pytest.mark.parametrize(
+    "model_path", [INDEX_FINGER, CHAIN, CHAIN_FLOATING, HAND, GLOVE], ids=["index_finger", "chain", "chain_floating", "hand", "glove"]
+)
 
 
 def _random_state(model: MarkerModel, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -24,6 +28,7 @@ def _random_state(model: MarkerModel, seed: int) -> tuple[np.ndarray, np.ndarray
     return q, p
 
 
+@JACOBIAN_MODELS
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_dh_dq_matches_finite_differences_on_the_manifold(model_path, seed):
     model = MarkerModel.from_yaml(model_path)
@@ -40,6 +45,7 @@ def test_dh_dq_matches_finite_differences_on_the_manifold(model_path, seed):
     assert np.abs(analytic - numeric).max() < JACOBIAN_TOL
 
 
+@JACOBIAN_MODELS
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_dh_dp_matches_finite_differences(model_path, seed):
     model = MarkerModel.from_yaml(model_path)
