@@ -89,7 +89,8 @@ def bench_scene(name: str, model, args) -> dict[str, Stats]:
 
     m = model
     kernel_args = (
-        m._placements, m._jacobian, m._marker_joint, m._marker_local, m._support, m._rot_base, m._trans_base, m._positions, m._jac
+        m._placements, m._jacobian, m.layout.marker_joint, m._marker_local, m.layout.support, m._rot_base, m._trans_base,
+        m._positions, m._jac,
     )
     kw = dict(calls=args.calls, runs=args.runs, warmup=args.warmup)
     out = {

@@ -5,6 +5,7 @@ Modules, each importing only those listed before it (and `config/`, `kernels/`):
     plugins.py      the reference plugins (plugins/<name>/model.yaml, from a checkout or the wheel)
     joints.py       JointTable: each tracked joint's indices, kind, unit, limits, span, display
     parameters.py   the parameter vector p: names, prior means, bounds, stds; the config's covariance
+    layout.py       MarkerLayout: where the markers and segments sit on the Pinocchio tree
     model.py        MarkerModel: URDF + markers + parameters; h, dh/dq, dh/dp; the frozen joint table
     ik.py           one frame's pose from its markers (damped Gauss-Newton), the base aligned
     description.py  what `check` says of a model
@@ -20,6 +21,7 @@ if TYPE_CHECKING:
     from .description import describe
     from .ik import IKResult, solve_ik
     from .joints import JointTable
+    from .layout import MarkerLayout
     from .model import MarkerModel
     from .parameters import Parameters
 
@@ -28,6 +30,7 @@ _LAZY = {  # public name -> the submodule that defines it
     "IKResult": "ik",
     "solve_ik": "ik",
     "JointTable": "joints",
+    "MarkerLayout": "layout",
     "MarkerModel": "model",
     "Parameters": "parameters",
 }
@@ -35,6 +38,7 @@ _LAZY = {  # public name -> the submodule that defines it
 __all__ = [
     "IKResult",
     "JointTable",
+    "MarkerLayout",
     "MarkerModel",
     "Parameters",
     "describe",

@@ -25,6 +25,7 @@ from ..config import ModelConfig, config_from_urdf, load_config
 from ..errors import ConfigError
 from ..kernels import marker_kinematics, placement_view
 from .joints import JointTable
+from .layout import marker_layout
 from .parameters import build_parameters, parameter_covariance
 from .plugins import plugin_config_path
 
@@ -58,32 +59,7 @@ class MarkerModel:
         self.n_markers = len(self.marker_names)
         self.nq, self.nv = model.nq, model.nv
 
-        # markers: joint, link placement in that joint's frame
-        self._marker_joint = np.empty(self.n_markers, dtype=np.int64)
-        self._link_rot = np.empty((self.n_markers, 3, 3))
-        self._link_trans = np.empty((self.n_markers, 3))
-        for i, marker in enumerate(config.markers):
-            frame = model.frames[model.getFrameId(marker.link, pin.BODY)]
-            self._marker_joint[i] = frame.parentJoint
-            self._link_rot[i] = frame.placement.rotation
-            self._link_trans[i] = frame.placement.translation
-        self._support = np.zeros((self.n_markers, self.nv))
-        for i, j in enumerate(self._marker_joint):
-            for k in model.supports[int(j)]:
-                if k > 0:
-                    idx, n = model.joints[k].idx_v, model.joints[k].nv
-                    self._support[i, idx : idx + n] = 1.0
-
-        # segments: joint, parent-link placement in the parent joint's frame, axis
-        self._segment_joint = [model.getJointId(s.joint) for s in config.segments]
-        parents = [model.frames[model.getFrameId(info.joints[s.joint].parent, pin.BODY)].placement for s in config.segments]
-        self._segment_parent_rot = np.array([pl.rotation for pl in parents]).reshape(-1, 3, 3)
-        self._segment_parent_trans = np.array([pl.translation for pl in parents]).reshape(-1, 3)
-        self._segment_axis = np.array([s.axis for s in config.segments]).reshape(-1, 3)
-        # markers moved by each segment: the segment joint supports the marker's joint
-        self._segment_moves = np.array(
-            [[j in model.supports[int(mj)] for mj in self._marker_joint] for j in self._segment_joint], dtype=bool
-        ).reshape(len(self._segment_joint), self.n_markers)
+        self.layout = marker_layout(model, config)
 
         self.params = build_parameters(config)
         self.param_covariance = parameter_covariance(config, self.params)
@@ -155,12 +131,14 @@ class MarkerModel:
             self._rot_base = self._prior_rot @ pin.exp3(self._base_r)
             self._trans_base = p[0:3].copy()
         lengths = p[prm.segments]
-        translations = self._segment_parent_trans + np.einsum("kij,kj->ki", self._segment_parent_rot, lengths[:, None] * self._segment_axis)
+        layout = self.layout
+        along = lengths[:, None] * layout.segment_axis  # (S, 3) in the parent links' frames
+        translations = layout.segment_parent_trans + np.einsum("kij,kj->ki", layout.segment_parent_rot, along)
         placements = self.pin_model.jointPlacements  # references into the model: set in place
-        for j, translation in zip(self._segment_joint, translations):
-            placements[j].translation = translation
+        for j, translation in zip(layout.segment_joint, translations):
+            placements[int(j)].translation = translation
         offsets = p[prm.offsets].reshape(self.n_markers, 3)
-        self._marker_local = np.einsum("mij,mj->mi", self._link_rot, offsets) + self._link_trans
+        self._marker_local = np.einsum("mij,mj->mi", layout.link_rot, offsets) + layout.link_trans
 
     def base_pose(self) -> pin.SE3:
         """world_T_root for a fixed base (identity for a floating base, whose pose is in q)."""
@@ -179,9 +157,9 @@ class MarkerModel:
         marker_kinematics(
             self._placements,
             self._jacobian,
-            self._marker_joint,
+            self.layout.marker_joint,
             self._marker_local,
-            self._support,
+            self.layout.support,
             self._rot_base,
             self._trans_base,
             self._positions,
@@ -263,12 +241,12 @@ class MarkerModel:
             root = (positions - self._trans_base) @ rot_base  # root-frame positions (N, M, 3)
             turned = np.cross(root[..., None, :], pin.Jexp3(self._base_r).T)  # (N, M, 3 columns, 3): root x Jexp3's columns
             out[..., 3:6] = -(turned @ rot_base.T).swapaxes(-1, -2)
-        for k, j in enumerate(self._segment_joint):
-            axis = self._segment_parent_rot[k] @ self._segment_axis[k]
-            direction = rot_base @ joint_rot[:, self.pin_model.parents[j]] @ axis  # (N, 3)
+        layout = self.layout
+        for k, (parent, axis) in enumerate(zip(layout.segment_parent, layout.segment_axis_in_parent)):
+            direction = rot_base @ joint_rot[:, parent] @ axis  # (N, 3)
             column = out[..., prm.segments.start + k]  # a view (N, M, 3)
-            column[:, self._segment_moves[k]] = direction[:, None, :]
-        marker_rot = rot_base @ joint_rot[:, self._marker_joint] @ self._link_rot  # (N, M, 3, 3)
+            column[:, layout.segment_moves[k]] = direction[:, None, :]
+        marker_rot = rot_base @ joint_rot[:, layout.marker_joint] @ layout.link_rot  # (N, M, 3, 3)
         for i in range(self.n_markers):
             start = prm.offsets.start + 3 * i
             out[:, i, :, start : start + 3] = marker_rot[:, i]
@@ -358,7 +336,7 @@ class MarkerModel:
     @property
     def moved_by(self) -> npt.NDArray[np.bool_]:
         """(M, nv): True where tangent coordinate k moves marker i (a floating base's six move them all)."""
-        return np.asarray(self._support > 0)
+        return np.asarray(self.layout.support > 0)
 
     @property
     def root_markers(self) -> npt.NDArray[np.bool_]:

@@ -51,7 +51,7 @@ class Lockstep:
         placements = np.empty((b_count,) + model._placements.shape)  # each filter's joint placements and Jacobian, copied per frame
         jacobians = np.empty((b_count,) + model._jacobian.shape)
         kinematics = (
-            placements, jacobians, model._marker_joint, np.stack([m._marker_local for m in models]), model._support,
+            placements, jacobians, model.layout.marker_joint, np.stack([m._marker_local for m in models]), model.layout.support,
             np.stack([m._rot_base for m in models]), np.stack([m._trans_base for m in models]), positions, jac,
         )
         coupling = first._coupling

@@ -72,16 +72,16 @@ class MeasuredLayout(NamedTuple):
 
     @classmethod
     def of(cls, model: MarkerModel, free: npt.NDArray[np.int64]) -> MeasuredLayout:
-        """The layout of `model` (its parameter Jacobian's structure, `MarkerModel._param_jacobians`) for the free parameters."""
+        """The structure of `model`'s marker Jacobian (`model.layout`) for the free parameters."""
         column = np.full(len(model.p), -1)
         column[free] = np.arange(len(free))
-        prm = model.params
+        prm, layout = model.params, model.layout
         entries: list[list[tuple[int, int, int]]] = []  # per marker: (column, kind, which)
         for i in range(model.n_markers):
             params = [] if model.floating else [(c, BASE_XYZ, c) for c in range(3)] + [(3 + c, BASE_ROTATION, c) for c in range(3)]
-            params += [(prm.segments.start + int(k), SEGMENT, int(k)) for k in np.flatnonzero(model._segment_moves[:, i])]
+            params += [(prm.segments.start + int(k), SEGMENT, int(k)) for k in np.flatnonzero(layout.segment_moves[:, i])]
             params += [(prm.offsets.start + 3 * i + c, OFFSET, c) for c in range(3)]
-            entries.append([(int(j), Q_COLUMN, int(j)) for j in np.flatnonzero(model._support[i])])
+            entries.append([(int(j), Q_COLUMN, int(j)) for j in np.flatnonzero(layout.support[i])])
             entries[-1] += [(model.nv + int(column[p]), kind, which) for p, kind, which in params if column[p] >= 0]
         table = np.zeros((3, model.n_markers, max(map(len, entries))), dtype=np.int64)  # cols, kind, which
         for i, e in enumerate(entries):
@@ -91,16 +91,16 @@ class MeasuredLayout(NamedTuple):
             table[1],
             table[2],
             np.array([len(e) for e in entries], dtype=np.int64),
-            np.array([model.pin_model.parents[j] for j in model._segment_joint], dtype=np.int64),
-            np.array([rot @ axis for rot, axis in zip(model._segment_parent_rot, model._segment_axis)]).reshape(-1, 3),
-            model._marker_joint,
-            model._link_rot,
+            layout.segment_parent,
+            layout.segment_axis_in_parent,
+            layout.marker_joint,
+            layout.link_rot,
         )
 
 
 def base_jexp(model: MarkerModel) -> Array:
     """Jexp3 (3, 3) of a fixed base's rotation vector (zeros for a floating base, whose pose is in q)."""
-    return np.zeros((3, 3)) if model.floating else pin.Jexp3(model._base_r)
+    return np.zeros((3, 3)) if model.floating else pin.Jexp3(model.p[3:6])
 
 
 class ParameterEKF(JerkEKF):
