@@ -12,7 +12,7 @@ Speed: the wall time of `calibrate` (frame seeding, solve, covariance, identifia
 frames (goal <= 0.2 s; the paper: under 60 s in MATLAB) and for `--large` frame counts
 (goal <= 10 s at 2,000), with the error of the lengths there.
 
-Whole recordings (`--recordings N ...`, default 2,000 and 10,000 frames): a recording of N frames
+Whole recordings (`--recordings N ...`, default 200, 2,000 and 10,000 frames): a recording of N frames
 at 480 Hz of the same subject (10 % occlusion), calibrated with `frames="all"` (the joint solve on
 200 frames, then the parameters maximising the jerk-model filter's likelihood of every frame);
 per identifiable parameter the RMS error over the repetitions and its mean (the bias) against the
@@ -106,10 +106,12 @@ def summarise(model: MarkerModel, truth: np.ndarray, run: dict) -> list[dict]:
             continue
         rms = float(np.sqrt(np.mean(errors[:, k] ** 2)))
         bias = float(np.mean(errors[:, k]))
+        bias_se = float(np.std(errors[:, k], ddof=1) / np.sqrt(len(errors))) if len(errors) > 1 else np.nan
         floor = float(np.sqrt(np.mean(run["floor_var"][:, k])))
         identifiable = bool(np.mean(run["prior_decided"][:, k]) <= 0.5)
         rows.append({"parameter": name, "unit": model.params.units[k], "rms": rms, "bias": bias, "floor": floor,
-                     "ratio": rms / floor, "bias_ratio": bias / floor, "identifiable": identifiable})
+                     "ratio": rms / floor, "bias_ratio": bias / floor, "bias_se_ratio": bias_se / floor,
+                     "identifiable": identifiable})
     return rows
 
 
@@ -119,15 +121,15 @@ def scale(unit: str) -> tuple[float, str]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--reps", type=int, default=100, help="repetitions of the accuracy experiment (default 100)")
+    parser.add_argument("--reps", type=int, default=100, help="repetitions of the accuracy experiment (default 100; 0 to skip)")
     parser.add_argument("--frames", type=int, default=20, help="frames per calibration (default 20)")
     parser.add_argument("--noise", type=float, default=0.003, metavar="M", help="marker noise std in m (default 0.003)")
     parser.add_argument(
         "--large", type=int, nargs="*", default=[200, 2000], metavar="N", help="frame counts of the scaling runs (default 200 2000)"
     )
     parser.add_argument("--large-reps", type=int, default=3, help="repetitions of each scaling run (default 3)")
-    parser.add_argument("--recordings", type=int, nargs="*", default=[2000, 10000], metavar="N",
-                        help="frame counts of the whole-recording runs (default 2000 10000; none to skip)")
+    parser.add_argument("--recordings", type=int, nargs="*", default=[200, 2000, 10000], metavar="N",
+                        help="frame counts of the whole-recording runs (default 200 2000 10000; none to skip)")
     parser.add_argument("--recording-reps", type=int, default=3, help="repetitions of each whole-recording run (default 3)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--save", metavar="OUT.json", help="write the results as JSON")
@@ -139,35 +141,35 @@ def main() -> None:
     calibrate(model, warm_up)  # warm-up (numba)
 
     print(f"`python benchmarks/{os.path.basename(__file__)} {shlex.join(sys.argv[1:])}`\n")
-    run = experiment(model, truth, args.frames, args.reps, args.noise, args.seed)
-    rows = summarise(model, truth, run)
-    print(f"Index finger, {args.reps} repetitions x {args.frames} frames, {1000 * args.noise:g} mm noise: "
-          f"RMS error against the Cramér-Rao floor (goal <= 1.2 x floor for every identifiable parameter)\n")
-    print("| parameter | RMS error | C-R floor | ratio | |")
-    print("|---|---:|---:|---:|---|")
-    for row in rows:
-        factor, unit = scale(row["unit"])
-        note = "" if row["identifiable"] else "prior-decided (excluded)"
-        print(
-            f"| {row['parameter']} | {factor * row['rms']:.2f} {unit} | {factor * row['floor']:.2f} {unit} | {row['ratio']:.2f} | {note} |"
-        )
-    identifiable = [r for r in rows if r["identifiable"]]
-    worst = max(identifiable, key=lambda r: r["ratio"])
-    met = sum(r["ratio"] <= 1.2 for r in identifiable)
-    print(f"\nworst identifiable ratio {worst['ratio']:.2f} ({worst['parameter']}); {met} of {len(identifiable)} within 1.2 x floor; "
-          f"median ratio {np.median([r['ratio'] for r in identifiable]):.2f}")
-
-    times = {args.frames: run["times"]}
-    scaling = {}
+    times, scaling = {}, {}
+    if args.reps > 0:
+        run = experiment(model, truth, args.frames, args.reps, args.noise, args.seed)
+        scaling[args.frames] = rows = summarise(model, truth, run)
+        times[args.frames] = run["times"]
+        print(f"Index finger, {args.reps} repetitions x {args.frames} frames, {1000 * args.noise:g} mm noise: "
+              f"RMS error against the Cramér-Rao floor (goal <= 1.2 x floor for every identifiable parameter)\n")
+        print("| parameter | RMS error | C-R floor | ratio | |")
+        print("|---|---:|---:|---:|---|")
+        for row in rows:
+            factor, unit = scale(row["unit"])
+            note = "" if row["identifiable"] else "prior-decided (excluded)"
+            print(f"| {row['parameter']} | {factor * row['rms']:.2f} {unit} | {factor * row['floor']:.2f} {unit} | "
+                  f"{row['ratio']:.2f} | {note} |")
+        identifiable = [r for r in rows if r["identifiable"]]
+        worst = max(identifiable, key=lambda r: r["ratio"])
+        met = sum(r["ratio"] <= 1.2 for r in identifiable)
+        print(f"\nworst identifiable ratio {worst['ratio']:.2f} ({worst['parameter']}); {met} of {len(identifiable)} within "
+              f"1.2 x floor; median ratio {np.median([r['ratio'] for r in identifiable]):.2f}")
     for n in args.large:
         big = experiment(model, truth, n, args.large_reps, args.noise, args.seed + 10_000 * n)
         times[n] = big["times"]
         scaling[n] = summarise(model, truth, big)
-    print("\nSolve time (`calibrate` wall time: seeding, solve, covariance, identifiability) and length errors\n")
-    print("| frames | runs | median s | max s | pip_flex.length RMS / floor | dip_flex.length RMS / floor | worst ratio |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
+    if times:
+        print("\nSolve time (`calibrate` wall time: seeding, solve, covariance, identifiability) and length errors\n")
+        print("| frames | runs | median s | max s | pip_flex.length RMS / floor | dip_flex.length RMS / floor | worst ratio |")
+        print("|---:|---:|---:|---:|---:|---:|---:|")
     for n, t in times.items():
-        table_rows = rows if n == args.frames else scaling[n]
+        table_rows = scaling[n]
         lengths = {r["parameter"]: r for r in table_rows}
         cells = [f"{1000 * lengths[k]['rms']:.2f} / {1000 * lengths[k]['floor']:.2f} mm" for k in ("pip_flex.length", "dip_flex.length")]
         worst_n = max(r["ratio"] for r in table_rows if r["identifiable"])
@@ -177,10 +179,11 @@ def main() -> None:
         recordings[n] = recording_experiment(model, truth, n, args.recording_reps, args.noise, args.seed + 20_000 * n)
     if recordings:
         print("\nWhole recordings (`frames=\"all\"`, 480 Hz, 10 % occlusion): per identifiable length and offset, "
-              "RMS error / floor and mean error (bias) / floor\n")
-        print("| frames | runs | median s | worst RMS / floor | worst |bias| / floor "
+              "RMS error / floor (the worst, and pooled: the root mean square of the ratios) and mean error (bias) / floor "
+              "± its standard error over the runs\n")
+        print("| frames | runs | median s | worst RMS / floor | pooled RMS / floor | worst |bias| / floor "
               "| pip_flex.length RMS / floor | dip_flex.length RMS / floor |")
-        print("|---:|---:|---:|---:|---:|---:|---:|")
+        print("|---:|---:|---:|---:|---:|---:|---:|---:|")
         for n, run_n in recordings.items():
             table_rows = [r for r in summarise(model, truth, run_n) if r["identifiable"]]
             lengths = {r["parameter"]: r for r in table_rows}
@@ -189,15 +192,17 @@ def main() -> None:
             ]
             worst = max(table_rows, key=lambda r: r["ratio"])
             worst_bias = max(table_rows, key=lambda r: abs(r["bias_ratio"]))
+            pooled = np.sqrt(np.mean([r["ratio"] ** 2 for r in table_rows]))
             print(f"| {n} | {len(run_n['times'])} | {np.median(run_n['times']):.1f} | {worst['ratio']:.2f} ({worst['parameter']}) | "
-                  f"{abs(worst_bias['bias_ratio']):.2f} ({worst_bias['parameter']}) | {cells[0]} | {cells[1]} |")
+                  f"{pooled:.2f} | {abs(worst_bias['bias_ratio']):.2f} ± {worst_bias['bias_se_ratio']:.2f} "
+                  f"({worst_bias['parameter']}) | {cells[0]} | {cells[1]} |")
             scaling[f"recording_{n}"] = summarise(model, truth, run_n)
             times[f"recording_{n}"] = run_n["times"]
     print(f"\n{platform.processor() or platform.machine()}, Python {platform.python_version()}, "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
 
     if args.save:
-        save_json(args.save, {"accuracy": rows, "times_s": {str(n): t.tolist() for n, t in times.items()},
+        save_json(args.save, {"accuracy": scaling.get(args.frames, []), "times_s": {str(n): t.tolist() for n, t in times.items()},
                               "scaling": {str(n): r for n, r in scaling.items()}})  # fmt: skip
 
 
