@@ -1,7 +1,8 @@
 """One trial of a batch, as a worker runs it: read, calibrate or track as `artic-est calibrate` / `track` would, measure.
 
 `calibrate_one(Solve, Options)` and `track_one((trial, model, angles file, figure), Options)` are
-the functions `parallel.Workers.map` runs (module-level, their arguments dataclasses: they pickle).
+the functions `parallel.Workers.map` runs (module-level, their arguments dataclasses: they pickle),
+and `warm_up(model, Options)` what each worker process runs once as it starts.
 Each returns its outcome, never raises for a trial's own failure, and what `calibrate` / `track`
 would have printed (the lines of the trial's log, `batch_report`). The metrics are `batch`'s
 summary's; no number depends on the backend or job count.
@@ -10,6 +11,7 @@ summary's; no number depends on the backend or job count.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import math
 import time
 import traceback
@@ -41,6 +43,26 @@ def _read(path: str, model, options: Options):
     check_visible(data, path)
     check_scale(data, model.size_m, path)
     return data
+
+
+def warm_up(model_path: str, options: Options) -> None:
+    """Import what a trial uses and load the compiled kernels, tracking a still model for 4 frames as `track_one` would.
+
+    Run once by each worker process as it starts, so that its first trial costs what the others do.
+    Any failure is left to the trial that meets it.
+    """
+    from ..sources.base import MarkerData
+    from ..tracking.recording import track_recording, tune_jerk_psd
+
+    calibrates = options.calibrate or options.calibrate_on is not None
+    for name in ("..files.angles", "..sources.files", *(("..calibration",) if calibrates else ()), *(("..plots",) if options.plots else ())):
+        importlib.import_module(name, __package__)
+    with contextlib.suppress(Exception), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        model = load_model(model_path)
+        frames = np.repeat(model.positions(model.neutral())[None], 4, axis=0)  # (4, M, 3) [m]
+        data = MarkerData(np.arange(4) / 100.0, frames, model.marker_names, 100.0)
+        track_recording(tune_jerk_psd(model, data)[0] if options.tune else model, data, None, options.smooth)
 
 
 @dataclass(frozen=True)
