@@ -100,7 +100,8 @@ class Workers:
         self.running.append(running)
         return running
 
-    def _map(self, function: Callable[[Any, Any], Any], tasks: list[tuple[int, Any]], options: Any) -> Generator[tuple[int, Any], None, None]:
+    def _map(self, function: Callable[[Any, Any], Any], tasks: list[tuple[int, Any]],
+             options: Any) -> Generator[tuple[int, Any], None, None]:
         if not tasks:
             return
         if self.client is not None:

@@ -221,8 +221,9 @@ def run_batch(
             from ..tracking.ekf import JerkEKF  # cached, each worker loads its own copy: loading one here would only delay them)
 
             JerkEKF(next(iter(models.values()))).warm_up()
-        with Workers(jobs, backend, scheduler, (warm_up, (trials[0].model, options))) as workers:  # a scheduler out of reach is
-            os.makedirs(out, exist_ok=True)  # refused before the folder is made; the workers start, warming up, while this plans
+        starting = (warm_up, (trials[0].model, options, bool(batch.solves)))  # each worker's, as it starts
+        with Workers(jobs, backend, scheduler, starting) as workers:  # a scheduler out of reach is refused before the folder is made
+            os.makedirs(out, exist_ok=True)
             try:
                 batch.calibrate(workers)
                 batch.track(workers)

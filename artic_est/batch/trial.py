@@ -2,7 +2,7 @@
 
 `calibrate_one(Solve, Options)` and `track_one((trial, model, angles file, figure), Options)` are
 the functions `parallel.Workers.map` runs (module-level, their arguments dataclasses: they pickle),
-and `warm_up(model, Options)` what each worker process runs once as it starts.
+and `warm_up(model, Options, calibrates)` what each worker process runs once as it starts.
 Each returns its outcome, never raises for a trial's own failure, and what `calibrate` / `track`
 would have printed (the lines of the trial's log, `batch_report`). The metrics are `batch`'s
 summary's; no number depends on the backend or job count.
@@ -45,8 +45,8 @@ def _read(path: str, model, options: Options):
     return data
 
 
-def warm_up(model_path: str, options: Options) -> None:
-    """Import what a trial uses and load the compiled kernels, tracking a still model for 4 frames as `track_one` would.
+def warm_up(model_path: str, options: Options, calibrates: bool) -> None:
+    """Import what a trial uses (`calibrates`: the calibration too) and load the compiled kernels: a still model tracked for 4 frames.
 
     Run once by each worker process as it starts, so that its first trial costs what the others do.
     Any failure is left to the trial that meets it.
@@ -54,8 +54,7 @@ def warm_up(model_path: str, options: Options) -> None:
     from ..sources.base import MarkerData
     from ..tracking.recording import track_recording, tune_jerk_psd
 
-    calibrates = options.calibrate or options.calibrate_on is not None
-    for name in ("..files.angles", "..sources.files", *(("..calibration",) if calibrates else ()), *(("..plots",) if options.plots else ())):
+    for name in ("..files.angles", "..sources.files", *["..calibration"] * calibrates, *["..plots"] * bool(options.plots)):
         importlib.import_module(name, __package__)
     with contextlib.suppress(Exception), warnings.catch_warnings():
         warnings.simplefilter("ignore")
