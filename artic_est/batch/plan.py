@@ -64,7 +64,7 @@ from ..sources.base import atomic_output
 from .manifest import Trial, check_names, load_model
 from .parallel import BACKENDS, Workers
 from .report import OK, UP_TO_DATE, TrialResult, read_log, write_log, write_summary
-from .trial import Solve, calibrate_one, track_one, warm_up
+from .trial import Solve, calibrate_one, track_one
 
 FORMATS = (".csv", ".npz", ".mot", ".sto", ".c3d")  # .c3d: markers, model markers and angles per frame (marker_results)
 
@@ -208,22 +208,21 @@ def run_batch(
               for t in trials]
     options = replace(options, calibrate_on=options.calibrate_on and os.path.abspath(options.calibrate_on))
     _check(trials, options, jobs, backend, scheduler)
-    models = {path: load_model(path) for path in dict.fromkeys(t.model for t in trials)}  # each body once, before any work
+    models = {t.model: load_model(t.model) for t in trials}  # each body loads once here, before any work
     check_out_dir(out_dir)
     out = os.path.abspath(out_dir)
     batch = _Batch(trials, options, out, models, progress, on_trial)
     batch.check_inputs_kept([os.fspath(p) for p in inputs])
     batch.skip(force)
     if None in batch.results:  # something to do
-        from ..kernels import compiled
-
-        if (jobs > 1 or backend == "dask") and not compiled():  # compiled once here, not raced by every worker (once
-            from ..tracking.ekf import JerkEKF  # cached, each worker loads its own copy: loading one here would only delay them)
-
-            JerkEKF(next(iter(models.values()))).warm_up()
-        starting = (warm_up, (trials[0].model, options, bool(batch.solves)))  # each worker's, as it starts
-        with Workers(jobs, backend, scheduler, starting) as workers:  # a scheduler out of reach is refused before the folder is made
+        with Workers(jobs, backend, scheduler) as workers:  # a scheduler out of reach is refused before the folder is made
             os.makedirs(out, exist_ok=True)
+            from ..kernels import compiled
+
+            if (jobs > 1 or backend == "dask") and not compiled():  # compiled once here, not raced by every worker (once
+                from ..tracking.ekf import JerkEKF  # cached, each worker loads its own copy: loading one here would only delay them)
+
+                JerkEKF(next(iter(models.values()))).warm_up()
             try:
                 batch.calibrate(workers)
                 batch.track(workers)
@@ -244,14 +243,6 @@ def _mtimes(paths: Sequence[str]) -> list[int | None]:
             return None
 
     return [mtime(p) for p in paths]
-
-
-def _size(path: str) -> int:
-    """The file's size [bytes], what a task's cost is taken as (0 if it is unreadable: the task says why)."""
-    try:
-        return os.path.getsize(path)
-    except OSError:
-        return 0
 
 
 def _up_to_date(outputs: Sequence[str], inputs: Sequence[str]) -> bool:
@@ -349,7 +340,7 @@ class _Batch:
 
     def calibrate(self, workers: Workers) -> None:
         order = [s for s in self.solves.values() if s.out not in self.solved]
-        for i, (status, seconds, lines) in workers.map(calibrate_one, order, self.options, [_size(s.markers) for s in order]):
+        for i, (status, seconds, lines) in workers.map(calibrate_one, order, self.options):
             self.solved[order[i].out] = (status, seconds, lines)
             if self.progress is not None:
                 what = f"ok -> {order[i].out}" if status == "ok" else f"failed: {status}"
@@ -362,8 +353,7 @@ class _Batch:
             if model is not None:
                 tasks.append((t, model, self._file(t, self.options.ext), self.options.plots and self._file(t, self.options.plots)))
                 rows.append(k)
-        costs = [_size(t.markers) for t, *_ in tasks]  # the longest recordings first: none is left to end alone
-        for i, result in workers.map(track_one, tasks, self.options, costs):
+        for i, result in workers.map(track_one, tasks, self.options):
             solve = self.needs.get(result.trial)
             if solve is not None and solve.markers == self.trials[rows[i]].markers:  # its own calibration: part of its time
                 result = replace(result, seconds=result.seconds + self.solved[solve.out][1])

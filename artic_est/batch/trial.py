@@ -1,8 +1,7 @@
 """One trial of a batch, as a worker runs it: read, calibrate or track as `artic-est calibrate` / `track` would, measure.
 
 `calibrate_one(Solve, Options)` and `track_one((trial, model, angles file, figure), Options)` are
-the functions `parallel.Workers.map` runs (module-level, their arguments dataclasses: they pickle),
-and `warm_up(model, Options, calibrates)` what each worker process runs once as it starts.
+the functions `parallel.Workers.map` runs (module-level, their arguments dataclasses: they pickle).
 Each returns its outcome, never raises for a trial's own failure, and what `calibrate` / `track`
 would have printed (the lines of the trial's log, `batch_report`). The metrics are `batch`'s
 summary's; no number depends on the backend or job count.
@@ -11,7 +10,6 @@ summary's; no number depends on the backend or job count.
 from __future__ import annotations
 
 import contextlib
-import importlib
 import math
 import time
 import traceback
@@ -43,25 +41,6 @@ def _read(path: str, model, options: Options):
     check_visible(data, path)
     check_scale(data, model.size_m, path)
     return data
-
-
-def warm_up(model_path: str, options: Options, calibrates: bool) -> None:
-    """Import what a trial uses (`calibrates`: the calibration too) and load the compiled kernels: a still model tracked for 4 frames.
-
-    Run once by each worker process as it starts, so that its first trial costs what the others do.
-    Any failure is left to the trial that meets it.
-    """
-    from ..sources.base import MarkerData
-    from ..tracking.recording import track_recording, tune_jerk_psd
-
-    for name in ("..files.angles", "..sources.files", *["..calibration"] * calibrates, *["..plots"] * bool(options.plots)):
-        importlib.import_module(name, __package__)
-    with contextlib.suppress(Exception), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        model = load_model(model_path)
-        frames = np.repeat(model.positions(model.neutral())[None], 4, axis=0)  # (4, M, 3) [m]
-        data = MarkerData(np.arange(4) / 100.0, frames, model.marker_names, 100.0)
-        track_recording(tune_jerk_psd(model, data)[0] if options.tune else model, data, None, options.smooth)
 
 
 @dataclass(frozen=True)
