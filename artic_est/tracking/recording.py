@@ -284,6 +284,10 @@ def track_recording(
     if smoothed.kept_filtered:
         print(f"warning: smoothing: {smoothed.kept_filtered} of {len(segment_bounds(ekf.history))} track segments kept as filtered "
               "(smoothed, they fitted the markers worse than the filter)", file=sys.stderr)
+    if smoothed.kept_joints:
+        joints = ", ".join(f"{name} ({n})" for name, n in smoothed.kept_joints.items())
+        print(f"notice: smoothing: joints the markers leave to the prior kept as filtered (in so many of "
+              f"{len(segment_bounds(ekf.history))} segments): {joints}", file=sys.stderr)
     return filtered, smoothed_track(model, smoothed, filtered, output_hz)
 
 

@@ -12,13 +12,23 @@ the joint limits and caps a joint's variance at what its range allows, and a smo
 that clamped mean and capped covariance as x_p and P_p would amplify the difference through a
 gain C grown by the cap (measured: a PIP joint smoothed to 371° after a 0.4 s gap at a limit).
 Smoothed configurations are held inside the joint limits. A track restart (re-acquisition by
-IK) starts a new segment: nothing is smoothed across it. `fall_back_to_filter` then checks each
-segment against the markers: one the smoother fits worse than the filter did is kept as filtered.
+IK) starts a new segment: nothing is smoothed across it.
+
+`fall_back_to_filter` then keeps two things from the filter, deciding from the markers and the filter's
+own covariance only. (1) Per segment, the joints the markers leave to the prior: a filtered std (median
+over the segment) beyond `PRIOR_DOMINATED` of the joint's range, and with it every joint that moves
+exactly the same markers (the glove's PIP and DIP both move only the fingertip marker: the data see
+their sum, not the split). There the filter's mean swings across the range and the linear backward
+pass smooths it with a confidence it does not have (a simulated glove: smoothed σ 5-12° on DIP errors
+of 20-30°, RMSE 1.0-1.4x the filter's). Those joints take the filter's estimate conditioned on the
+smoothed rest at the same time, which keeps the fingertip marker where the filter had it. (2) A whole
+segment the smoother fits worse than the filter did.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from collections import Counter
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -41,6 +51,8 @@ class Smoothed:
         cov: (K, 3 nv, 3 nv) covariance of [q, qd, qdd].
         kept_filtered: Segments (between track restarts) left as the filter had them
             (`fall_back_to_filter`).
+        kept_joints: Per joint name, the segments in which that joint alone was left as filtered
+            (`prior_dominated`); empty when none.
     """
 
     time: Array
@@ -49,6 +61,7 @@ class Smoothed:
     qdd: Array
     cov: Array
     kept_filtered: int = 0
+    kept_joints: dict[str, int] = field(default_factory=dict)
 
     @property
     def q_std(self) -> Array:
@@ -94,8 +107,30 @@ def segment_bounds(history: History) -> list[tuple[int, int]]:
     return list(zip(starts, starts[1:] + [len(history.time)]))
 
 
+PRIOR_DOMINATED = 0.15
+"""A joint whose filtered std, median over a segment, passes this fraction of its range is left to the prior there
+(the finger's DIP: 0.07-0.09 with 7 markers, smoothed to 0.4-0.7x the filter's RMSE; the glove's DIP: 0.18-0.28)."""
+
+
+def prior_dominated(model: MarkerModel, variance: Array) -> npt.NDArray[np.bool_]:
+    """Tangent coordinates (nv,) the markers leave to the prior over a segment, from the filter's q variances there (n, nv)
+    [rad² or m²]: the joints past `PRIOR_DOMINATED`, and every joint moving exactly the same markers as one of them."""
+    table = model.joint_table
+    weak = np.zeros(model.nv, bool)
+    weak[table.v_index] = np.sqrt(np.median(variance[:, table.v_index], axis=0)) > PRIOR_DOMINATED * table.span
+    support = model.moved_by[:, table.v_index]  # (M, J)
+    same = np.all(support[:, :, None] == support[:, None, :], axis=0)  # (J, J): joints moving the same markers
+    kept = np.zeros(model.nv, bool)
+    kept[table.v_index] = np.any(same & weak[table.v_index][None, :], axis=1)
+    return kept
+
+
 def fall_back_to_filter(model: MarkerModel, smoothed: Smoothed, history: History, times: Array, markers: Array) -> Smoothed:
-    """The smoothed run with every segment the smoother fits worse than the filter replaced by the filter's states.
+    """The smoothed run with the filter's states wherever smoothing is not safe.
+
+    In each segment the joints `prior_dominated` takes are the filter's, conditioned on the smoothed rest
+    (`_keep_joints`); then a segment the smoother fits worse than the filter is replaced by the filter's
+    states altogether.
 
     Args:
         model: The marker model.
@@ -106,7 +141,12 @@ def fall_back_to_filter(model: MarkerModel, smoothed: Smoothed, history: History
     rows = np.clip(np.searchsorted(times, smoothed.time), 0, len(times) - 1)  # the frame of each update
     q, qd, qdd, cov = smoothed.q.copy(), smoothed.qd.copy(), smoothed.qdd.copy(), smoothed.cov.copy()
     nv, kept, floor = model.nv, 0, float(np.max(model.marker_std))
+    variance = np.array([np.diagonal(c)[:nv] for c in history.cov_filt])  # (K, nv)
+    table, kept_joints = model.joint_table, Counter[str]()
     for first, end in segment_bounds(history):
+        joints = prior_dominated(model, variance[first:end])
+        if joints.any():
+            _keep_joints(model, joints, slice(first, end), history, q, qd, qdd, cov)
         frames = markers[rows[first:end]]
         seen = ~np.isnan(frames[:, :, 0])  # (n, M)
         filtered = np.array(history.q_filt[first:end])
@@ -116,7 +156,37 @@ def fall_back_to_filter(model: MarkerModel, smoothed: Smoothed, history: History
             q[first:end], qd[first:end], qdd[first:end] = filtered, va[:, :nv], va[:, nv:]
             cov[first:end] = np.array(history.cov_filt[first:end])
             kept += 1
-    return replace(smoothed, q=q, qd=qd, qdd=qdd, cov=cov, kept_filtered=kept)
+        else:
+            kept_joints.update(name for name, v in zip(table.names, table.v_index) if joints[v])
+    return replace(smoothed, q=q, qd=qd, qdd=qdd, cov=cov, kept_filtered=kept, kept_joints=dict(kept_joints))
+
+
+def _keep_joints(model: MarkerModel, joints: npt.NDArray[np.bool_], rows: slice, history: History,
+                 q: Array, qd: Array, qdd: Array, cov: Array) -> None:
+    """Replace, in place at `rows`, the smoothed states of the tangent coordinates `joints` (nv,) by the filter's,
+    conditioned on the smoothed rest at the same time.
+
+    With K those coordinates' [q, qd, qdd] entries and R the others: x_K = x_f,K + G (x_s,R - x_f,R),
+    G = P_f,KR P_f,RR⁻¹, P_KK = P_f,KK - G P_f,RK + G P_s,RR G', P_KR = G P_s,RR (PSD: [G; I] P_s,RR [G; I]' plus
+    the filter's Schur complement). The filter's correlations carry what the markers tie together: where the
+    smoothed MCP moves, the PIP and DIP follow so that the fingertip marker stays where it was measured.
+    """
+    nv = model.nv
+    v = np.flatnonzero(joints)
+    kept = np.concatenate([v, nv + v, 2 * nv + v])
+    rest = np.setdiff1d(np.arange(3 * nv), kept)
+    for k in range(rows.start, rows.stop):
+        p_f = history.cov_filt[k]
+        va_f = history.va_filt[k]
+        delta = np.concatenate([model.difference(history.q_filt[k], q[k]), qd[k] - va_f[:nv], qdd[k] - va_f[nv:]])
+        gain = np.linalg.solve(p_f[np.ix_(rest, rest)], p_f[np.ix_(rest, kept)]).T  # G (n_K, n_R)
+        delta[kept] = gain @ delta[rest]
+        cov_rest = cov[k][np.ix_(rest, rest)]
+        cov[k][np.ix_(kept, kept)] = p_f[np.ix_(kept, kept)] - gain @ p_f[np.ix_(rest, kept)] + gain @ cov_rest @ gain.T
+        cov[k][np.ix_(kept, rest)] = gain @ cov_rest
+        cov[k][np.ix_(rest, kept)] = cov[k][np.ix_(kept, rest)].T
+        q[k] = model.clip(model.integrate(history.q_filt[k], delta[:nv]))
+        qd[k], qdd[k] = va_f[:nv] + delta[nv : 2 * nv], va_f[nv:] + delta[2 * nv :]
 
 
 def _marker_rms(model: MarkerModel, qs: Array, frames: Array, seen: npt.NDArray[np.bool_]) -> Array:

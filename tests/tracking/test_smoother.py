@@ -1,13 +1,19 @@
-"""The RTS smoother over a recorded filter: better than the filter on a simulated recording, its step the textbook one."""
+"""The RTS smoother over a recorded filter: better than the filter on a simulated recording, its step the textbook one,
+and the glove's joints the markers leave to the prior kept from the filter."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from artic_est.body.model import MarkerModel
 from artic_est.kernels import jerk_transition
-from artic_est.tracking.recording import track_recording
+from artic_est.sources.sim import simulate
+from artic_est.tracking.recording import filter_recording, smoothed_track, track_recording
+from artic_est.tracking.smoother import fall_back_to_filter, prior_dominated, rts_smooth
 
-from conftest import assert_close
+from conftest import INDEX_FINGER, assert_close
+from hands import FINGERS, GLOVE
 from tracks import random_spd, scores, transition_matrix
 
 
@@ -37,3 +43,42 @@ def test_rts_step_kernel_equals_the_textbook_smoother_step():
     correction, cov_s = rts_step(cov_f, cov_s_next, delta, dt, psd)  # P_p = F P_f F' + Q, the model's own
     assert_close(correction, gain @ delta, atol=1e-12)
     assert_close(cov_s, cov_f + gain @ (cov_s_next - cov_p) @ gain.T, atol=1e-12)
+
+
+@pytest.fixture(scope="module")
+def glove_run():
+    """The glove (two markers a finger: the PIP/DIP split left to the prior), simulated 5 s at 100 Hz, filtered."""
+    glove = MarkerModel.from_yaml(GLOVE)
+    data, truth = simulate(glove, seconds=5.0, rate=100.0, noise=0.003, occlusion=0.1, seed=0)
+    filtered, ekf = filter_recording(glove, data, record=True)
+    return glove, data, truth, filtered, ekf.history
+
+
+def test_on_the_glove_the_joints_left_to_the_prior_are_not_smoothed_worse_than_filtered(glove_run):
+    """The plain backward pass smoothed the glove's DIP to 1.17x the filter's RMSE (σ 5-12° on 20-30° errors);
+    kept from the filter, conditioned on the smoothed MCP, every joint is as good or better, the MCP still smoothed."""
+    glove, data, truth, filtered, history = glove_run
+    raw = rts_smooth(glove, history)
+    guarded = fall_back_to_filter(glove, raw, history, data.times, data.markers)
+    rmse_f = scores(glove, filtered, truth)[0]
+    ratio_raw, ratio = (scores(glove, smoothed_track(glove, s, filtered), truth)[0] / rmse_f for s in (raw, guarded))
+    split = [glove.joint_tangent_index(f"{f}_{j}") for f in FINGERS for j in ("pip", "dip")]
+    mcp = [glove.joint_tangent_index(f"{f}_mcp_{j}") for f in FINGERS for j in ("abd", "flex")]
+    assert np.max(ratio_raw[split]) > 1.1, ratio_raw[split]  # the case this guards: worse before
+    assert np.all(ratio <= 1.0), dict(zip(glove.tangent_names, ratio.round(3)))
+    assert np.all(ratio[mcp] < 0.7), ratio[mcp]
+    assert set(guarded.kept_joints) == {glove.tangent_names[k] for k in split} and guarded.kept_filtered == 0
+    assert min(np.linalg.eigvalsh(c).min() for c in guarded.cov[::50]) > -1e-12  # the conditioned covariance stays PSD
+
+
+@pytest.mark.parametrize(("path", "wide", "kept"), [
+    (GLOVE, "index_dip", {"index_pip", "index_dip"}),  # both move only index_tip
+    (GLOVE, "thumb_ip", {"thumb_ip"}),  # thumb_mcp moves thumb_middle too
+    (INDEX_FINGER, "dip_flex", {"dip_flex"}),  # pip_flex moves three markers, dip_flex one
+])
+def test_a_joint_left_to_the_prior_takes_the_joints_moving_the_same_markers(path, wide, kept):
+    model = MarkerModel.from_yaml(path)
+    variance = np.full((20, model.nv), 1e-4)  # 0.6°: every joint observed ...
+    variance[:, model.joint_tangent_index(wide)] = (0.3 * model.joint_table.span[model.joint_table.names.index(wide)]) ** 2  # ... but one
+    assert {model.tangent_names[k] for k in np.flatnonzero(prior_dominated(model, variance))} == kept
+    assert not prior_dominated(model, np.full_like(variance, 1e-4)).any()
