@@ -36,6 +36,11 @@ RECAPTURE_S = 0.25
 filter restarts on a marker gated this long) ..."""
 RECAPTURE_BACKOFF_S = 1.0
 """... and after a fit that found nothing better, not again before this long (a fit costs about 1-5 ms)."""
+RESEARCH_S = 1.0
+"""A marker still without a point this long (points left over, the fits found nothing better) has the frame labelled by
+the start search, from the current pose and random ones: the fit starts from a pose that drifted while the marker was
+hidden (the real glove's thumb tip, left out for 31 s of 60) and cannot reach it. A search costs 0.04-0.2 s on the glove, so
+after one that found nothing better the next waits twice as long as the last (1, 2, 4, ... s)."""
 
 
 @dataclass
@@ -94,6 +99,7 @@ class LabellingFilter:
         self._tries, self._next_search = 0, -np.inf
         self._missing_since = np.full(self.model.n_markers, np.inf)
         self._next_recapture = -np.inf
+        self._research_wait, self._next_research = RESEARCH_S, -np.inf
 
     def step(self, t: float, points: npt.ArrayLike) -> Estimate:
         """Label the frame's points and step the filter with them.
@@ -168,14 +174,24 @@ class LabellingFilter:
         the noise level, it is taken and the track restarts from it by IK; if not, the next try
         waits `RECAPTURE_BACKOFF_S`.
         """
-        if missing_age(marker_point, n_points, t, self._missing_since) <= RECAPTURE_S or t < self._next_recapture:
+        age = missing_age(marker_point, n_points, t, self._missing_since)
+        if age <= RECAPTURE_S or t < self._next_recapture:
             return None
         n_assigned = int(np.count_nonzero(marker_point >= 0))
         sigma = float(np.max(self.model.marker_std))
         rows = np.flatnonzero(~np.isnan(points).any(axis=1))
-        (matched, minus_rms), found, _ = fit_labels(self.model, np.ascontiguousarray(points[rows]), self.ekf.q, MATCH_SIGMAS * sigma)
+        kept = np.ascontiguousarray(points[rows])
+        (matched, minus_rms), found, _ = fit_labels(self.model, kept, self.ekf.q, MATCH_SIGMAS * sigma)
         self.counts.searches += 1
-        if matched > n_assigned and -minus_rms <= CONFIDENT_RMS_SIGMAS * sigma:
+        better = matched > n_assigned and -minus_rms <= CONFIDENT_RMS_SIGMAS * sigma
+        if not better and age > RESEARCH_S and t >= self._next_research:
+            searched = search_assignment(self.model, kept, self.ekf.q, self.seed, last_try=False)
+            self.counts.searches += 1
+            found = searched.marker_point
+            better = searched.matched > n_assigned and searched.rms_m <= CONFIDENT_RMS_SIGMAS * sigma  # strays may stay
+            self._next_research = t + self._research_wait
+            self._research_wait = RESEARCH_S if better else 2.0 * self._research_wait
+        if better:
             self._missing_since[:] = np.inf
             self.ekf.lose_track()  # this frame restarts it, by IK on the new labelling
             return np.where(found >= 0, rows[found], -1)
