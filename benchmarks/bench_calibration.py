@@ -16,8 +16,9 @@ Whole recordings (`--recordings N ...`, default 200, 2,000 and 10,000 frames): a
 at 480 Hz of the same subject (10 % occlusion), calibrated with `frames="all"` (the joint solve on
 200 frames, then the parameters maximising the jerk-model filter's likelihood of every frame);
 per identifiable parameter the RMS error over the repetitions and its mean (the bias) against the
-per-frame Cramér-Rao floor of those N frames. Goals: RMS <= 1.2 x floor, |mean| <= 0.3 x floor at
-2,000 frames; 10,000 frames in <= 20 s.
+per-frame Cramér-Rao floor of those N frames (the bias with its standard error over the runs), and
+the runs whose worst error passes 5 floors (a heavy tail). Goals: RMS <= 1.2 x floor, |mean| <= 0.3 x
+floor at 2,000 frames; 10,000 frames in <= 20 s.
 
 BLAS threads are set to 1 (OPENBLAS_NUM_THREADS, unless already set): the matrices are small,
 and threads only add waits on a busy machine.
@@ -115,6 +116,21 @@ def summarise(model: MarkerModel, truth: np.ndarray, run: dict) -> list[dict]:
     return rows
 
 
+OUTLYING_FLOORS = 5.0  # a run whose worst identifiable error passes this many floors is listed
+
+
+def outlying_runs(model: MarkerModel, truth: np.ndarray, run: dict) -> list[tuple[int, str, float]]:
+    """(run, parameter, error / floor) of each run whose worst identifiable error passes OUTLYING_FLOORS floors."""
+    keep = [k for k, row in enumerate(model.params.names) if model.params.std[k] > 0 and np.mean(run["prior_decided"][:, k]) <= 0.5]
+    z = (run["estimates"][:, keep] - truth[keep]) / np.sqrt(np.mean(run["floor_var"][:, keep], axis=0))
+    out = []
+    for r, row in enumerate(np.nan_to_num(z)):
+        k = int(np.argmax(np.abs(row)))
+        if abs(row[k]) > OUTLYING_FLOORS:
+            out.append((r, model.params.names[keep[k]], float(row[k])))
+    return out
+
+
 def scale(unit: str) -> tuple[float, str]:
     return (1000.0, "mm") if unit == "m" else (np.degrees(1.0), "deg")
 
@@ -198,6 +214,9 @@ def main() -> None:
                   f"({worst_bias['parameter']}) | {cells[0]} | {cells[1]} |")
             scaling[f"recording_{n}"] = summarise(model, truth, run_n)
             times[f"recording_{n}"] = run_n["times"]
+        for n, run_n in recordings.items():  # the runs behind a heavy tail: one recording can carry a row's worst RMS
+            for r, name, z in outlying_runs(model, truth, run_n):
+                print(f"{n} frames, run {r}: {name} {z:+.1f} floors (worst of the run; beyond {OUTLYING_FLOORS:g})")
     print(f"\n{platform.processor() or platform.machine()}, Python {platform.python_version()}, "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
 
