@@ -119,16 +119,14 @@ def summarise(model: MarkerModel, truth: np.ndarray, run: dict) -> list[dict]:
 OUTLYING_FLOORS = 5.0  # a run whose worst identifiable error passes this many floors is listed
 
 
-def outlying_runs(model: MarkerModel, truth: np.ndarray, run: dict) -> list[tuple[int, str, float]]:
-    """(run, parameter, error / floor) of each run whose worst identifiable error passes OUTLYING_FLOORS floors."""
-    keep = [k for k, row in enumerate(model.params.names) if model.params.std[k] > 0 and np.mean(run["prior_decided"][:, k]) <= 0.5]
-    z = (run["estimates"][:, keep] - truth[keep]) / np.sqrt(np.mean(run["floor_var"][:, keep], axis=0))
-    out = []
-    for r, row in enumerate(np.nan_to_num(z)):
-        k = int(np.argmax(np.abs(row)))
-        if abs(row[k]) > OUTLYING_FLOORS:
-            out.append((r, model.params.names[keep[k]], float(row[k])))
-    return out
+def outlying_runs(model: MarkerModel, truth: np.ndarray, run: dict, rows: list[dict]) -> list[tuple[int, str, float]]:
+    """(run, parameter, error / floor) of each run whose worst error passes OUTLYING_FLOORS floors, over the
+    identifiable parameters of `summarise`'s rows."""
+    names = [r["parameter"] for r in rows if r["identifiable"]]
+    keep = [model.params.names.index(n) for n in names]
+    z = (run["estimates"][:, keep] - truth[keep]) / np.array([r["floor"] for r in rows if r["identifiable"]])
+    worst = np.argmax(np.abs(z), axis=1)
+    return [(r, names[k], float(z[r, k])) for r, k in enumerate(worst) if abs(z[r, k]) > OUTLYING_FLOORS]
 
 
 def scale(unit: str) -> tuple[float, str]:
@@ -215,7 +213,7 @@ def main() -> None:
             scaling[f"recording_{n}"] = summarise(model, truth, run_n)
             times[f"recording_{n}"] = run_n["times"]
         for n, run_n in recordings.items():  # the runs behind a heavy tail: one recording can carry a row's worst RMS
-            for r, name, z in outlying_runs(model, truth, run_n):
+            for r, name, z in outlying_runs(model, truth, run_n, scaling[f"recording_{n}"]):
                 print(f"{n} frames, run {r}: {name} {z:+.1f} floors (worst of the run; beyond {OUTLYING_FLOORS:g})")
     print(f"\n{platform.processor() or platform.machine()}, Python {platform.python_version()}, "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")

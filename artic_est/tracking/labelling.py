@@ -40,7 +40,7 @@ RESEARCH_S = 1.0
 """A marker still without a point this long (points left over, the fits found nothing better) has the frame labelled by
 the start search, from the current pose and random ones: the fit starts from a pose that drifted while the marker was
 hidden (the real glove's thumb tip, left out for 31 s of 60) and cannot reach it. A search costs 0.04-0.2 s on the glove, so
-after one that found nothing better the next waits twice as long as the last (1, 2, 4, ... s)."""
+the next waits twice as long as the last wait after one that found nothing better (2, 4, 8, ... s), this long after one that did."""
 
 
 @dataclass
@@ -189,8 +189,8 @@ class LabellingFilter:
             self.counts.searches += 1
             found = searched.marker_point
             better = searched.matched > n_assigned and searched.rms_m <= CONFIDENT_RMS_SIGMAS * sigma  # strays may stay
-            self._next_research = t + self._research_wait
             self._research_wait = RESEARCH_S if better else 2.0 * self._research_wait
+            self._next_research = t + self._research_wait
         if better:
             self._missing_since[:] = np.inf
             self.ekf.lose_track()  # this frame restarts it, by IK on the new labelling

@@ -10,14 +10,13 @@ from artic_est.body.model import MarkerModel
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER
 from hands import GLOVE, HAND
 
-MODELS = pytest.mark.parametrize(
-    "model_path", [INDEX_FINGER, CHAIN, CHAIN_FLOATING, HAND, GLOVE], ids=["index_finger", "chain", "chain_floating", "hand", "glove"]
-)
+
+@pytest.fixture(params=[INDEX_FINGER, CHAIN, CHAIN_FLOATING, HAND, GLOVE], ids=["index_finger", "chain", "chain_floating", "hand", "glove"])
+def model(request) -> MarkerModel:
+    return MarkerModel.from_yaml(request.param)
 
 
-@MODELS
-def test_support_is_where_the_marker_jacobian_is_non_zero(model_path):
-    model = MarkerModel.from_yaml(model_path)
+def test_support_is_where_the_marker_jacobian_is_non_zero(model):
     rng = np.random.default_rng(0)
     moved = np.zeros((model.n_markers, model.nv), dtype=bool)
     for _ in range(5):  # a coordinate may leave a marker still at one pose, not at five random ones
@@ -25,9 +24,7 @@ def test_support_is_where_the_marker_jacobian_is_non_zero(model_path):
     assert np.array_equal(moved, model.layout.support > 0)
 
 
-@MODELS
-def test_segment_moves_and_axes_are_what_a_longer_segment_does(model_path):
-    model = MarkerModel.from_yaml(model_path)
+def test_segment_moves_and_axes_are_what_a_longer_segment_does(model):
     layout = model.layout
     q = model.random_configuration(np.random.default_rng(1))
     before = model.positions(q)
@@ -43,9 +40,7 @@ def test_segment_moves_and_axes_are_what_a_longer_segment_does(model_path):
         np.testing.assert_allclose(moved[moves], np.tile(0.01 * world_axis, (moves.sum(), 1)), atol=1e-12)
 
 
-@MODELS
-def test_each_marker_is_its_link_placement_and_offset_on_its_joint(model_path):
-    model = MarkerModel.from_yaml(model_path)
+def test_each_marker_is_its_link_placement_and_offset_on_its_joint(model):
     layout = model.layout
     q = model.random_configuration(np.random.default_rng(2))
     positions = model.positions(q)
