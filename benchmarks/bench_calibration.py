@@ -40,8 +40,10 @@ import numpy as np  # noqa: E402
 from artic_est.body.model import MarkerModel  # noqa: E402
 from artic_est.calibration import calibrate  # noqa: E402
 from artic_est.calibration.identifiability import frame_information  # noqa: E402
+from artic_est.calibration.recording import TUNE_SECONDS  # noqa: E402
 from artic_est.calibration.subjects import perturbed_subject  # noqa: E402
 from artic_est.sources import simulate  # noqa: E402
+from artic_est.tracking.recording import track_recording, tune_jerk_psd  # noqa: E402
 
 from timing import save_json  # noqa: E402
 
@@ -79,7 +81,7 @@ def recording_experiment(model: MarkerModel, truth: np.ndarray, frames: int, rep
     true_model = model.with_params(truth)
     free = model.params.std > 0
     prior_info = np.diag(1.0 / model.params.std[free] ** 2)
-    estimates, times, floors, flags = [], [], [], []
+    estimates, times, floors, flags, gains = [], [], [], [], []
     for r in range(reps):
         data, run = simulate(model, seconds=frames / 480.0, rate=480.0, noise=noise, occlusion=0.1, seed=seed + 1 + r, params=truth)
         result = calibrate(model, data.markers, frames="all", times=data.times)
@@ -93,7 +95,12 @@ def recording_experiment(model: MarkerModel, truth: np.ndarray, frames: int, rep
         times.append(result.solver_s)
         floors.append(floor)
         flags.append(result.prior_decided)
-    return {"estimates": np.array(estimates), "times": np.array(times), "floor_var": np.array(floors), "prior_decided": np.array(flags)}
+        tuned, _ = tune_jerk_psd(result.model, data.head(TUNE_SECONDS))  # the objective, at the fit and at the truth
+        at_truth = model.with_params(truth, jerk_psd=tuned.config.jerk_psd, marker_std=tuned.config.marker_std)  # the
+        gains.append(track_recording(tuned, data, consider=False)[0].log_likelihood  # truth's base is the config's, not the fit's
+                     - track_recording(at_truth, data, consider=False)[0].log_likelihood)
+    return {"estimates": np.array(estimates), "times": np.array(times), "floor_var": np.array(floors), "prior_decided": np.array(flags),
+            "likelihood_gain": np.array(gains)}
 
 
 def summarise(model: MarkerModel, truth: np.ndarray, run: dict) -> list[dict]:
@@ -214,7 +221,8 @@ def main() -> None:
             times[f"recording_{n}"] = run_n["times"]
         for n, run_n in recordings.items():  # the runs behind a heavy tail: one recording can carry a row's worst RMS
             for r, name, z in outlying_runs(model, truth, run_n, scaling[f"recording_{n}"]):
-                print(f"{n} frames, run {r}: {name} {z:+.1f} floors (worst of the run; beyond {OUTLYING_FLOORS:g})")
+                print(f"{n} frames, run {r}: {name} {z:+.1f} floors (worst of the run; beyond {OUTLYING_FLOORS:g}); the filter's "
+                      f"log-likelihood of the recording at the fit minus at the truth {run_n['likelihood_gain'][r]:+.1f}")
     print(f"\n{platform.processor() or platform.machine()}, Python {platform.python_version()}, "
           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS')}")
 
