@@ -26,8 +26,10 @@ Bodies: `finger` (the index finger plugin, 4 DOF, 7 markers), `hand` (the hand p
 26 DOF, 18 markers), `thirdparty` (the Allegro right hand shipped by the PyPI package
 `example-robot-data`, floating, 22 DOF, our 30 markers: see third_party.py).
 
-The two library calls sit in `calibrate_model` and `track` below, one place each. `--refine` is
-passed to `track_recording(..., refine=True)`. `--frames all` is the whole-recording calibration
+The two library calls sit in `calibrate_model` and `track` below, one place each. As `artic-est track`
+does, a model calibrated from N frames (the joint solve) is refined on the recording it tracks
+(`track_recording(..., refine=True)`), a whole-recording calibration is not; `--refine` refines
+every calibrated model, `--no-refine` none. `--frames all` is the whole-recording calibration
 (`calibrate(..., frames="all", times=...)`, what `artic-est calibrate` does by default).
 
 `--start-frames N` starts the whole-recording calibration from the joint solve on N frames instead of
@@ -36,7 +38,7 @@ joint from 4.49x to 1.62x the true model on seed 0 (2.28x, little_dip, pooled ov
 joint solve 5.8x longer (175 s against 30 s).
 
 Run: python benchmarks/bench_calibrated_tracking.py [--quick] [--bodies finger hand thirdparty]
-     [--frames 20 200 all] [--conditions ...] [--seconds 20] [--seeds 1] [--refine] [--start-frames N] [--save OUT.json]
+     [--frames 20 200 all] [--conditions ...] [--seconds 20] [--seeds 1] [--refine | --no-refine] [--start-frames N] [--save OUT.json]
 
 BLAS threads are set to 1 (OPENBLAS_NUM_THREADS, unless already set).
 """
@@ -61,7 +63,7 @@ from artic_est.calibration import calibrate  # noqa: E402
 from artic_est.calibration import recording as recording_calibration  # noqa: E402
 from artic_est.calibration.subjects import perturbed_subject  # noqa: E402
 from artic_est.cli import TUNE_SECONDS  # noqa: E402
-from artic_est.tracking.recording import track_recording, tracking_errors, tune_jerk_psd  # noqa: E402
+from artic_est.tracking.recording import refines_by_default, track_recording, tracking_errors, tune_jerk_psd  # noqa: E402
 
 from timing import save_json  # noqa: E402
 
@@ -78,9 +80,11 @@ def calibrate_model(model: MarkerModel, rom: MarkerData, frames) -> MarkerModel:
 CONSIDER: bool | None = None  # None: as `track` on a file (the calibration's covariance carried); --no-consider: False
 
 
-def track(model: MarkerModel, data: MarkerData, refine: bool):
-    """Track a recording as `artic-est track` does: tune the jerk model (first 20 s), then filter (`refine`: refine first)."""
+def track(model: MarkerModel, data: MarkerData, refine: bool | None):
+    """Track a recording as `artic-est track` does: tune the jerk model (first 20 s), then filter (`refine`: refine first;
+    None: as track, after a joint-solve calibration)."""
     tuned, _ = tune_jerk_psd(model, data.head(TUNE_SECONDS))
+    refine = refines_by_default(tuned) if refine is None else refine
     filtered, _ = track_recording(tuned, data, refine=refine, consider=CONSIDER)
     return tuned, filtered
 
@@ -277,7 +281,9 @@ def main() -> None:
     parser.add_argument("--rom-seconds", type=float, default=20.0, help="calibration (range-of-motion) recording length in s (default 20)")
     parser.add_argument("--seeds", type=int, default=1, help="subjects (seeds) per body, scores pooled (default 1)")
     parser.add_argument(
-        "--refine", action="store_true", help="track the calibrated models with track_recording(refine=True) (track --refine)"
+        "--refine", action=argparse.BooleanOptionalAction, default=None,
+        help="track the calibrated models with track_recording(refine=True) (track --refine); --no-refine: never "
+        "(default: as `artic-est track`, when the model was calibrated from N frames by the joint solve)"
     )
     parser.add_argument("--no-consider", action="store_true", help="the filter takes the calibrated model as exact (track --no-consider)")
     parser.add_argument("--no-quickstart", action="store_true", help="skip the quick-start case (config = truth)")
@@ -304,7 +310,8 @@ def main() -> None:
         print(f"[{time.perf_counter() - start:6.0f} s] {msg}", file=sys.stderr, flush=True)
 
     print(f"`python benchmarks/{os.path.basename(__file__)} {shlex.join(sys.argv[1:])}`\n")
-    refine_note = (" --refine on" if args.refine else "") + (" --no-consider" if args.no_consider else "")
+    refine_note = {None: " Refined as track does (after a joint solve).", True: " --refine on.", False: " --no-refine."}[args.refine]
+    refine_note += " --no-consider." if args.no_consider else ""
     refine_note += f" Whole-recording start: {recording_calibration.RECORDING_START_FRAMES} frames."
     print(f"{args.seeds} seed(s); calibration recording {args.rom_seconds:g} s, tracking recordings {args.seconds:g} s, "
           f"{RATE_HZ:g} Hz; scores after {SETTLE_S:g} s; jerk model tuned per recording (maximum likelihood, first "

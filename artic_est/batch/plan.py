@@ -81,6 +81,8 @@ class Options:
         smooth, degrees: As track's --smooth, --degrees.
         output_hz: As track's --output-hz [Hz] (None: a row per marker frame).
         tune: Scale the jerk model to each recording's first `tune_seconds` [s] (track without --no-tune).
+        refine: Refine the model on each recording first (track's --refine / --no-refine); None: as track, when
+            the model was calibrated from N frames by the joint solve (`tracking.recording.refines_by_default`).
         ext: The angles files' format, one of FORMATS.
         plots: A figure per trial in this format (".png", ".pdf", ".svg"; `batch_report.plot_trial`), or None.
         allow_truncated: Read TRC / TSV files shorter than their header says.
@@ -95,6 +97,7 @@ class Options:
     degrees: bool = False
     output_hz: float | None = None
     tune: bool = True
+    refine: bool | None = None
     ext: str = ".csv"
     plots: str | None = None
     allow_truncated: bool = False

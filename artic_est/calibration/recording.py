@@ -21,7 +21,8 @@ predicted from the others. Here:
   gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
   changes it continuously) and the Jacobian by forward differences (one filter pass per direction, the passes
   stepped together (`Lockstep`) and forked over up to two processes), Broyden-updated between; a step is
-  halved until the likelihood rises. The posterior is the recording's per-frame information at the filtered
+  halved until the likelihood rises; climbed again from a basis scaled where it ended while the last
+  stage still gained. The posterior is the recording's per-frame information at the filtered
   poses with the prior.
 
 Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames, all but ~7 of them
@@ -52,6 +53,8 @@ MAX_ITERATIONS = 10  # per stage; a step costs one or two filter passes
 MIN_STAGE_FRAMES = 2000  # a first stage on a quarter of the recording needs at least these
 STEP_TOLERANCE = 0.05  # a step below this many posterior stds in every direction has converged
 DIFFERENCE_STEP = 0.2  # forward-difference step, in the start's posterior stds
+MAX_RESTARTS = 3  # climbs after the first, each from a basis taken anew where the last one ended
+RESTART_GAIN = 1.0  # a climb whose last stage gained this much [nats] was still rising: climb again
 
 
 @dataclass(frozen=True)
@@ -100,7 +103,11 @@ def fit_recording(
     their whitening, takes the Jacobian by forward differences (one filter pass per identifiable
     direction, through the filter's own predictions), then steps with it, Broyden-updated from
     every pass (a pass or two per step); a step is halved until the log-likelihood plus the prior
-    rises.
+    rises. While the last stage of a climb still gained `RESTART_GAIN`, the stages run again (up to
+    `MAX_RESTARTS` times) in the same directions, scaled by the recording's information where the
+    climb ended: a basis scaled at a far start (a 20-frame calibration's) takes differences too
+    coarse along the weakly told directions, and the climb stops short there (the index finger
+    refined after 20 frames, 20 s fast: 23 nats short, the DIP length 9 mm off; climbed again, 0.3 mm).
 
     Args:
         model: Its `p` is the start (e.g. a subset's joint MAP), its `params` the prior.
@@ -123,52 +130,87 @@ def fit_recording(
     r = basis.shape[1]
     if r == 0:
         return RecordingFit(model.p.copy(), float("nan"), 0, 0)
-    unbasis = np.linalg.pinv(basis)
-    whiten = np.linalg.pinv(prior_root(model, covariance))  # (k, P): the prior is N(0, I) in whiten @ (p - values)
-    prior_info = whiten.T @ whiten  # (P, P)
-    prior_z = basis.T @ prior_info @ basis  # (r, r)
+    objective = _Objective(model, covariance)
     lower, upper = prm.lower, prm.upper
-
-    def objective(p: Array, likelihood: float) -> float:
-        return likelihood - 0.5 * float(np.sum((whiten @ (p - prm.values)) ** 2))
 
     passes = _Passes(model, times, markers, min(2, os.cpu_count() or 1) if workers is None else workers, r, options)
     try:
-        p = np.clip(model.p.copy(), lower, upper)
-        steps = 0
-        for frames in stages(len(times)):
-            held = passes.run(p, frames).used.copy()
-            base = passes.run(p, frames, held)
-            value = objective(p, base.likelihood)
-            whitening = _Whitening(base, markers[:frames])
-            e = whitening.residuals(base.predicted)
-            if progress is not None:
-                progress("refining on the recording", 0, r)
-            moved, _ = passes.held([np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper) for j in range(r)], frames, held)
-            jacobian = np.stack([(whitening.residuals(m) - e) / DIFFERENCE_STEP for m in moved], axis=1)
-            for _ in range(iterations):
-                metric = jacobian.T @ jacobian + prior_z
-                gradient = jacobian.T @ e + basis.T @ (prior_info @ (p - prm.values))  # of 1/2 |e|² + the prior's
-                step = -np.linalg.solve(metric, gradient)
-                steps += 1
-                gained = False
-                for _ in range(6):  # halve until the likelihood rises
-                    trial = np.clip(p + basis @ step, lower, upper)
-                    trial_predicted, trial_likelihood = passes.held([trial], frames, held)
-                    trial_value = objective(trial, float(trial_likelihood[0]))
-                    moved_by = unbasis @ (trial - p)
-                    e_trial = whitening.residuals(trial_predicted[0])
-                    jacobian += np.outer(e_trial - e - jacobian @ moved_by, moved_by / float(moved_by @ moved_by))  # Broyden
-                    if trial_value > value:
-                        p, value, e, gained = trial, trial_value, e_trial, True
-                        break
-                    step = 0.5 * step
-                if not gained or np.all(np.abs(step) <= STEP_TOLERANCE * np.sqrt(np.diag(np.linalg.inv(metric)))):
-                    break
+        p, steps, span = np.clip(model.p.copy(), lower, upper), 0, basis @ basis.T
+        for _ in range(1 + MAX_RESTARTS):
+            p, climbed, last_gain = _climb(passes, p, basis, objective, markers, iterations, progress)
+            steps += climbed
+            if last_gain < RESTART_GAIN:
+                break
+            # still rising: climb again in the same directions, scaled by the recording's information where this climb ended
+            told, ratios = identified_directions(model, recording_information(model, p, times, markers, **options)[0], covariance=span)
+            basis = told / np.sqrt(1.0 + ratios)
         final = passes.run(p, len(times), keep_whitening=False)
     finally:
         passes.close()
     return RecordingFit(p, final.likelihood, steps, passes.count)
+
+
+class _Objective:
+    """The log-likelihood plus the log-prior N(values, covariance) (default diag(prior std²)) of parameters p."""
+
+    def __init__(self, model: MarkerModel, covariance: Array | None) -> None:
+        self.values = model.params.values
+        self.whiten = np.linalg.pinv(prior_root(model, covariance))  # (k, P): the prior is N(0, I) in whiten @ (p - values)
+        self.information = self.whiten.T @ self.whiten  # (P, P)
+
+    def __call__(self, p: Array, likelihood: float) -> float:
+        return likelihood - 0.5 * float(np.sum((self.whiten @ (p - self.values)) ** 2))
+
+    def prior_in(self, basis: Array, p: Array) -> tuple[Array, Array]:
+        """The prior's information (r, r) and its cost's gradient (r,) at p in the variables p + basis z."""
+        return basis.T @ self.information @ basis, basis.T @ (self.information @ (p - self.values))
+
+
+def _climb(
+    passes: _Passes, p: Array, basis: Array, objective: _Objective, markers: Array, iterations: int, progress
+) -> tuple[Array, int, float]:
+    """`fit_recording`'s Gauss–Newton `stages` from p in the variables p + basis z (basis (P, r)).
+
+    Returns:
+        p at the end, the steps taken, and what the last stage gained in the objective [nats].
+    """
+    prm = passes.model.params
+    lower, upper = prm.lower, prm.upper
+    r = basis.shape[1]
+    unbasis = np.linalg.pinv(basis)
+    steps, gain = 0, 0.0
+    for frames in stages(len(passes.times)):
+        held = passes.run(p, frames).used.copy()
+        base = passes.run(p, frames, held)
+        value = start_value = objective(p, base.likelihood)
+        whitening = _Whitening(base, markers[:frames])
+        e = whitening.residuals(base.predicted)
+        if progress is not None:
+            progress("refining on the recording", 0, r)
+        moved, _ = passes.held([np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper) for j in range(r)], frames, held)
+        jacobian = np.stack([(whitening.residuals(m) - e) / DIFFERENCE_STEP for m in moved], axis=1)
+        prior_z, prior_gradient = objective.prior_in(basis, p)
+        for _ in range(iterations):
+            metric = jacobian.T @ jacobian + prior_z
+            step = -np.linalg.solve(metric, jacobian.T @ e + prior_gradient)  # of 1/2 |e|² + the prior's
+            steps += 1
+            gained = False
+            for _ in range(6):  # halve until the likelihood rises
+                trial = np.clip(p + basis @ step, lower, upper)
+                trial_predicted, trial_likelihood = passes.held([trial], frames, held)
+                trial_value = objective(trial, float(trial_likelihood[0]))
+                moved_by = unbasis @ (trial - p)
+                e_trial = whitening.residuals(trial_predicted[0])
+                jacobian += np.outer(e_trial - e - jacobian @ moved_by, moved_by / float(moved_by @ moved_by))  # Broyden
+                if trial_value > value:
+                    p, value, e, gained = trial, trial_value, e_trial, True
+                    prior_z, prior_gradient = objective.prior_in(basis, p)
+                    break
+                step = 0.5 * step
+            if not gained or np.all(np.abs(step) <= STEP_TOLERANCE * np.sqrt(np.diag(np.linalg.inv(metric)))):
+                break
+        gain = value - start_value
+    return p, steps, gain
 
 
 def filtered_poses(model: MarkerModel, times: Array, markers: Array, **options) -> tuple[Array, npt.NDArray[np.bool_]]:
@@ -259,7 +301,7 @@ def calibrate_recording(
     filter_cov = filter_covariance(begin, first.information, information)
     return replace(
         first,
-        model=calibrated_model(work, fit.params, covariance, filter_cov),
+        model=calibrated_model(work, fit.params, covariance, filter_cov, recording_frames=frames_used),
         params=fit.params,
         std=np.sqrt(np.maximum(np.diag(covariance), 0.0)),
         covariance=covariance,

@@ -125,7 +125,8 @@ class CalibrationResult:
 
 
 def calibrated_model(
-    model: MarkerModel, p: Array, covariance: Array, filter_covariance: Array | None = None, marker_std: Array | None = None
+    model: MarkerModel, p: Array, covariance: Array, filter_covariance: Array | None = None, marker_std: Array | None = None,
+    recording_frames: int = 0,
 ) -> MarkerModel:
     """The model whose config holds the estimates `p` (P,) as initial values and posterior stds as prior stds.
 
@@ -133,7 +134,8 @@ def calibrated_model(
     rotation std that of the rotation vector about the new prior (J_r(r) Σ_r J_r'). A marker's
     single std is the largest posterior std of its three offset coordinates. `filter_covariance`
     (P, P), re-expressed the same way, becomes the model's `param_covariance`; `marker_std` (M,)
-    [m], where finite, its noise (at least `NOISE_FLOOR` of the configured one).
+    [m], where finite, its noise (at least `NOISE_FLOOR` of the configured one). Its config's
+    `calibration` says `recording_frames` (0: a joint solve on N frames), as the calibrated YAML does.
     """
     cfg = model.config
     prm = model.params
@@ -159,6 +161,7 @@ def calibrated_model(
             turn = np.eye(len(p))
             turn[3:6, 3:6] = jr
             filter_covariance = turn @ filter_covariance @ turn.T
+    changes["calibration"] = {"recording_frames": int(recording_frames)}
     changes["segments"] = tuple(
         replace(s, init=float(v), std=float(e)) for s, v, e in zip(cfg.segments, p[prm.segments], std[prm.segments])
     )

@@ -38,6 +38,8 @@ def _batch_arguments(parser: argparse.ArgumentParser) -> None:
     flag("--degrees", action="store_true", help="angles and their stds in degrees (default rad)")
     flag("--output-hz", type=float, metavar="HZ", help="one row per 1/HZ s (default: one row per marker frame)")
     flag("--no-tune", action="store_true", help="keep the config's jerk_psd (default: tuned to each recording, as track)")
+    flag("--refine", action=argparse.BooleanOptionalAction, default=None, help="refine the model on each recording first, as "
+         "track's --refine (default, as track: when the model was calibrated from N frames by the joint solve)")
     flag("--allow-truncated", action="store_true", help="read .trc / .tsv files with fewer rows than their header announces")
     flag("--plots", nargs="?", const="png", choices=("png", "pdf", "svg"), default=None, metavar="png|pdf|svg",
          help="a one-page figure per trial, DIR/<trial>.png (or pdf, svg): angles with ±2σ, markers used per frame, residual per marker")
@@ -73,7 +75,8 @@ def _run_batch(args: argparse.Namespace) -> int:
     else:
         trials = glob_trials(args.markers, model)
     options = Options(calibrate=args.calibrate, calibrate_on=args.calibrate_on, frames=args.frames, robust=args.robust,
-                      smooth=args.smooth, degrees=args.degrees, output_hz=args.output_hz, tune=not args.no_tune, ext=f".{args.format}",
+                      smooth=args.smooth, degrees=args.degrees, output_hz=args.output_hz, tune=not args.no_tune, refine=args.refine,
+                      ext=f".{args.format}",
                       allow_truncated=args.allow_truncated, tune_seconds=TUNE_SECONDS, calibration_seconds=DEFAULT_CALIBRATION_S,
                       plots=args.plots and f".{args.plots}")
     if not compiled():

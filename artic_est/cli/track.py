@@ -56,9 +56,10 @@ def _track_arguments(parser: argparse.ArgumentParser) -> None:
          help="one row per 1/HZ s; --output-hz alone: the config's rates.predict_hz (default: one row per marker frame)")
     flag("--no-tune", action="store_true", help="keep the config's jerk_psd (default: scale it to the recording by "
          "maximum likelihood over its first 20 s)")
-    flag("--refine", action="store_true",
+    flag("--refine", action=argparse.BooleanOptionalAction, default=None,
          help="also refine the model's parameters from the markers, the calibration's posterior their prior: on a file, the "
-         "whole-recording fit on its first 60 s, then tracked with them (after a short calibration: see the README); live, online")
+         "whole-recording fit on its first 60 s, then tracked with them; live, online (default: on for a file when the model was "
+         "calibrated from N frames by the joint solve, `calibrate --frames N`, whose bias its covariance does not carry; else off)")
     flag("--consider", action=argparse.BooleanOptionalAction, default=None,
          help="carry a calibrated YAML's parameter covariance into the filter, so the stds include what the calibration left "
          "uncertain (Schmidt-Kalman; about 10x the plain filter's cost; default: on for a file, off live)")
@@ -87,7 +88,7 @@ def print_track_summary(model: MarkerModel, track: Track, errors: np.ndarray | N
 def run_track(args: argparse.Namespace) -> int:
     from ..files.angles import check_angles_path, write_angles
     from ..sources.sim import read_truth, simulate, truth_path
-    from ..tracking.recording import check_output_rate, track_recording, tracking_errors, tune_jerk_psd
+    from ..tracking.recording import REFINE_SECONDS, check_output_rate, refines_by_default, track_recording, tracking_errors, tune_jerk_psd
 
     check_angles_path(args.out)  # outputs and rates refused before any work
     per_frame = ([f"--out {args.out}"] if args.out.lower().endswith(".c3d") else []) + ([f"--filled {args.filled}"] if args.filled else [])
@@ -132,6 +133,11 @@ def run_track(args: argparse.Namespace) -> int:
     if not args.no_tune:
         model, scale = tune_jerk_psd(model, data.head(TUNE_SECONDS))
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
+    if args.refine is None:
+        args.refine = refines_by_default(model)
+        if args.refine:
+            print(f"refining the model on this recording (its first {REFINE_SECONDS:g} s): it was calibrated from a few frames by the "
+                  "joint solve (--no-refine: track it as calibrated)")
     with Viewers(args, model) as viewers:
         filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate,
                                              refine=args.refine, consider=args.consider)
@@ -252,7 +258,7 @@ def run_track_live(args: argparse.Namespace, model: MarkerModel) -> int:
     stop = threading.Event()
     JerkEKF(model).warm_up()  # the compiled kernels loaded before the first frame
     consider = model.param_covariance is not None and bool(args.consider)
-    ekf = make_filter(model, consider=consider, refine=args.refine)
+    ekf = make_filter(model, consider=consider, refine=bool(args.refine))
     unlabelled = args.unlabelled
     with StopOnSignals(stop), flag_names(SOURCE_FLAGS), open_source(
         args.source, model.marker_names, timeout=args.idle_timeout, seconds=args.seconds, stop=stop, unlabelled=unlabelled,

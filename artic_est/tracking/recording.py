@@ -87,6 +87,18 @@ class Track:
 REFINE_SECONDS = 60.0  # of a recording, what `refine` learns the parameters from (they are constant)
 
 
+def refines_by_default(model: MarkerModel) -> bool:
+    """True for a model calibrated by the joint solve on N frames (a calibrated YAML whose `calibration.recording_frames`
+    is 0 or absent, with a covariance): `artic-est track` refines such a model on the recording it tracks.
+
+    That solve keeps a bias of order σ² (errors in variables) that its covariance does not carry; refined on the
+    tracked recording (`track_recording(refine=True)`), a 20-frame calibration tracks like the true model
+    (README, "The calibration's uncertainty in the filter"). A whole-recording calibration is consistent already.
+    """
+    calibration = model.config.calibration
+    return model.param_covariance is not None and calibration is not None and not calibration.get("recording_frames")
+
+
 def make_filter(model: MarkerModel, record: bool = False, consider: bool = False, refine: bool = False, **options) -> JerkEKF:
     """The filter for a model: `ParameterEKF` to carry (consider) or refine its parameters' uncertainty, else `JerkEKF`.
 

@@ -12,6 +12,7 @@ from artic_est.calibration import calibrate
 from artic_est.calibration.identifiability import DEFAULT_THRESHOLD, frame_information
 from artic_est.errors import CalibrationError
 from artic_est.sources import simulate
+from artic_est.tracking.recording import refines_by_default
 
 from conftest import INDEX_FINGER
 from subjects import subject
@@ -31,6 +32,7 @@ def test_whole_recording_calibration_is_near_its_floor(finger):
     data, truth_run = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=1, params=truth)
     whole = calibrate(finger, data.markers, frames="all", times=data.times)
     assert whole.recording_frames == len(data)
+    assert not refines_by_default(whole.model)  # consistent already: `track` tracks it as calibrated
     k = slice(finger.params.segments.start, None)  # lengths and offsets: the same parametrisation in both
     free = np.flatnonzero(finger.params.std > 0)
     seen = ~np.isnan(data.markers).any(axis=2)

@@ -37,6 +37,25 @@ def test_embedded_demo_prints_the_summary_and_writes_angles(tmp_path, capsys, mo
                              "dip_flex", "dip_flex_std", "nis", "markers_used"]
 
 
+def test_a_model_calibrated_from_n_frames_is_refined_on_the_recording_unless_told_not_to(tmp_path, capsys):
+    """After `calibrate --frames 20`, `track` refines the model on the recording it tracks (said in one line; the
+    refined parameters place the results' markers); `--no-refine` tracks it as calibrated."""
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    rom, trial = tmp_path / "rom.npz", tmp_path / "trial.npz"
+    write_markers(rom, simulate(model, seconds=2.0, rate=240.0, noise=0.003, occlusion=0.1, seed=41)[0])
+    write_markers(trial, simulate(model, seconds=2.0, rate=240.0, noise=0.003, occlusion=0.1, seed=42)[0])
+    calib = tmp_path / "calib.yaml"
+    assert main(["calibrate", "--config", str(INDEX_FINGER), "--markers", str(rom), "--frames", "20", "--out", str(calib)]) == 0
+    capsys.readouterr()
+    outputs = {}
+    for flags in ([], ["--no-refine"]):
+        out = tmp_path / f"angles{len(flags)}.npz"
+        assert main(["track", "--config", str(calib), "--markers", str(trial), "--out", str(out), *flags]) == 0
+        outputs[bool(flags)] = np.load(out)["q"]
+        assert ("refining the model on this recording" in capsys.readouterr().out) is not bool(flags)
+    assert not np.allclose(outputs[False], outputs[True], atol=1e-4)  # the refined model tracks otherwise
+
+
 def test_recording_with_truth_smoothed_in_degrees_at_the_prediction_rate(tmp_path, capsys):
     model = MarkerModel.from_yaml(INDEX_FINGER)
     data, truth = simulate(model, seconds=2.0, rate=480.0, occlusion=0.1, seed=3)

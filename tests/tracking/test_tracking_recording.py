@@ -1,11 +1,13 @@
-"""A whole recording through the filter: the output grid at the prediction rate, its rows' covariance, the jerk model tuned."""
+"""A whole recording through the filter: the output grid at the prediction rate, its rows' covariance, the jerk model tuned,
+which models `track` refines by default."""
 
 from __future__ import annotations
 
 import numpy as np
 
+from artic_est.body.model import MarkerModel
 from artic_est.sources.sim import simulate
-from artic_est.tracking.recording import filter_recording
+from artic_est.tracking.recording import filter_recording, refines_by_default
 
 from conftest import assert_close
 from tracks import scores
@@ -39,3 +41,15 @@ def test_maximum_likelihood_tuning_follows_the_speed_of_the_motion(finger):
     tuned_rmse, coverage = scores(tuned_slow, filter_recording(tuned_slow, slow)[0], slow_truth)
     assert np.mean(tuned_rmse) < np.mean(default_rmse)
     assert np.all((coverage >= 0.85) & (coverage <= 0.99)), coverage
+
+
+def test_a_joint_solve_calibration_is_refined_by_default_the_config_is_not(finger, calibrated, tmp_path):
+    """`refines_by_default`: a model calibrated from N frames by the joint solve (in code, and loaded from its calibrated
+    YAML) is refined by `artic-est track` on a file; an uncalibrated config is not (a whole recording's: test_calibration_recording)."""
+    from artic_est.files.angles import write_calibrated_yaml
+
+    _, result = calibrated
+    assert refines_by_default(result.model)
+    write_calibrated_yaml(tmp_path / "calib.yaml", result)
+    assert refines_by_default(MarkerModel.from_yaml(tmp_path / "calib.yaml"))
+    assert not refines_by_default(finger)
