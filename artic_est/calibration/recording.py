@@ -21,8 +21,8 @@ predicted from the others. Here:
   gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
   changes it continuously) and the Jacobian by forward differences (one filter pass per direction, the passes
   stepped together (`Lockstep`) and forked over up to two processes), Broyden-updated between; a step is
-  halved until the likelihood rises; climbed again from a basis scaled where it ended while the last
-  stage still gained. The posterior is the recording's per-frame information at the filtered
+  halved until the likelihood rises (from a far start, `refine`'s: climbed again from a basis scaled
+  where it ended while the last stage still gained). The posterior is the recording's per-frame information at the filtered
   poses with the prior.
 
 Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames, all but ~7 of them
@@ -53,7 +53,7 @@ MAX_ITERATIONS = 10  # per stage; a step costs one or two filter passes
 MIN_STAGE_FRAMES = 2000  # a first stage on a quarter of the recording needs at least these
 STEP_TOLERANCE = 0.05  # a step below this many posterior stds in every direction has converged
 DIFFERENCE_STEP = 0.2  # forward-difference step, in the start's posterior stds
-MAX_RESTARTS = 3  # climbs after the first, each from a basis taken anew where the last one ended
+MAX_RESTARTS = 3  # climbs after the first from a far start, each from a basis taken anew where the last one ended
 RESTART_GAIN = 1.0  # a climb whose last stage gained this much [nats] was still rising: climb again
 
 
@@ -94,6 +94,7 @@ def fit_recording(
     progress=None,
     workers: int | None = None,
     covariance: Array | None = None,
+    restarts: int = 0,
     **options,
 ) -> RecordingFit:
     """Maximise the filter's log-likelihood of a recording plus the prior over the model's parameters.
@@ -104,7 +105,7 @@ def fit_recording(
     direction, through the filter's own predictions), then steps with it, Broyden-updated from
     every pass (a pass or two per step); a step is halved until the log-likelihood plus the prior
     rises. While the last stage of a climb still gained `RESTART_GAIN`, the stages run again (up to
-    `MAX_RESTARTS` times) in the same directions, scaled by the recording's information where the
+    `restarts` times) in the same directions, scaled by the recording's information where the
     climb ended: a basis scaled at a far start (a 20-frame calibration's) takes differences too
     coarse along the weakly told directions, and the climb stops short there (the index finger
     refined after 20 frames, 20 s fast: 23 nats short, the DIP length 9 mm off; climbed again, 0.3 mm).
@@ -121,6 +122,8 @@ def fit_recording(
         covariance: The prior's covariance (P, P) about `model.params.values`, e.g. a calibration's
             posterior (`MarkerModel.param_covariance`): p moves only in its range. Default
             diag(prior std²).
+        restarts: Most climbs after the first (`MAX_RESTARTS` from a far start, e.g. `refine_on_recording`'s;
+            0 from a near one, a whole-recording calibration's 200-frame joint solve).
         **options: As `JerkEKF` (`jerk_psd` tuned to the recording, `marker_std`).
     """
     times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
@@ -136,7 +139,7 @@ def fit_recording(
     passes = _Passes(model, times, markers, min(2, os.cpu_count() or 1) if workers is None else workers, r, options)
     try:
         p, steps, span = np.clip(model.p.copy(), lower, upper), 0, basis @ basis.T
-        for _ in range(1 + MAX_RESTARTS):
+        for _ in range(1 + restarts):
             p, climbed, last_gain = _climb(passes, p, basis, objective, markers, iterations, progress)
             steps += climbed
             if last_gain < RESTART_GAIN:

@@ -7,7 +7,7 @@ import numpy.typing as npt
 
 from ..body.model import MarkerModel
 from .identifiability import prior_root
-from .recording import fit_recording, recording_information
+from .recording import MAX_RESTARTS, fit_recording, recording_information
 
 
 def refine_on_recording(model: MarkerModel, times: npt.ArrayLike, markers: npt.ArrayLike, progress=None, **options) -> MarkerModel:
@@ -19,7 +19,8 @@ def refine_on_recording(model: MarkerModel, times: npt.ArrayLike, markers: npt.A
     directions. The returned model carries p at the maximum and the posterior covariance
     R (I + R' I R)^-1 R' (`prior_root`), the information I taken there: what the filter's
     consider term needs. The consistent way to learn p from the tracked recording itself (after a
-    short calibration the lengths, offsets and base are what limit tracking, not the filter).
+    short calibration the lengths, offsets and base are what limit tracking, not the filter). The
+    start is far (a few frames' calibration): the fit climbs again while it still gains (`MAX_RESTARTS`).
 
     Args:
         model: The (calibrated) model, its jerk model tuned to the recording.
@@ -31,7 +32,8 @@ def refine_on_recording(model: MarkerModel, times: npt.ArrayLike, markers: npt.A
     covariance = model.param_covariance
 
     start_information, _ = recording_information(model, model.p, times, markers, **options)
-    fit = fit_recording(model, times, markers, start_information, progress=progress, covariance=covariance, **options)
+    fit = fit_recording(model, times, markers, start_information, progress=progress, covariance=covariance, restarts=MAX_RESTARTS,
+                        **options)
     root = prior_root(model, covariance)
     information, _ = recording_information(model, fit.params, times, markers, **options)
     posterior = root @ np.linalg.inv(np.eye(root.shape[1]) + root.T @ information @ root) @ root.T
