@@ -45,7 +45,7 @@ from artic_est.sources import read_markers
 from artic_est.sources.base import MarkerData
 from artic_est.sources.sim import simulate
 from artic_est.tracking.ekf import JerkEKF
-from artic_est.tracking.recording import track_recording, tune_jerk_psd
+from artic_est.tracking.recording import REFINE_SECONDS, refines_by_default, track_recording, tune_jerk_psd
 
 from timing import Replay, Stats, command_line, measure, save_json, table
 
@@ -141,7 +141,8 @@ def smooth(model: MarkerModel, data: MarkerData):
         return None, f"LinAlgError: {error}"
 
 
-def bench_real(config: str, frames, loo_smooth: bool, consider: bool = True, keep_conventions: bool = True) -> dict:
+def bench_real(config: str, frames, loo_smooth: bool, consider: bool = True, keep_conventions: bool = True,
+               refine: bool = False) -> dict:
     model0 = MarkerModel.from_yaml(PLUGIN / config)
     start = time.perf_counter()
     data = read_markers(REAL, names=model0.marker_names)
@@ -153,6 +154,13 @@ def bench_real(config: str, frames, loo_smooth: bool, consider: bool = True, kee
     start = time.perf_counter()
     model, jerk_scale = tune_jerk_psd(calib.model, data.head(20.0))  # as `artic-est track` does; keeps the couplings
     tune_s = time.perf_counter() - start
+    start = time.perf_counter()
+    if refine and refines_by_default(model):  # as `artic-est track` does after `--frames N`, on every marker (as calibrate)
+        from artic_est.calibration.refine import refine_on_recording
+
+        head = data.head(REFINE_SECONDS)
+        model = refine_on_recording(model, head.times, head.markers)
+    refine_s = time.perf_counter() - start
     start = time.perf_counter()
     filtered, _ = track_recording(model, data, consider=consider)
     filter_s = time.perf_counter() - start
@@ -170,6 +178,7 @@ def bench_real(config: str, frames, loo_smooth: bool, consider: bool = True, kee
         "read_s": read_s,
         "calibrate_s": calib_s,
         "tune_s": tune_s,
+        "refine_s": refine_s,
         "jerk_scale": jerk_scale,
         "filter_s": filter_s,
         "filter_us_per_frame": filtered.us_per_frame,
@@ -211,7 +220,8 @@ def print_real(r: dict) -> None:
     print(
         table(
             ["step", "wall time s"],
-            [["read TSV", r["read_s"]], ["calibrate", r["calibrate_s"]], ["tune jerk_psd", r["tune_s"]], ["filter", r["filter_s"]],
+            [["read TSV", r["read_s"]], ["calibrate", r["calibrate_s"]], ["tune jerk_psd", r["tune_s"]], ["refine", r["refine_s"]],
+             ["filter", r["filter_s"]],
              ["filter + smoother", r["filter_and_smoother_s"]], ["leave-one-out (all markers)", r["leave_one_out_s"]]],
         )
     )
@@ -252,6 +262,8 @@ def main() -> None:
                         help="calibration frames of the real recording, or all (the whole recording; default 50)")
     parser.add_argument("--loo-smooth", action="store_true", help="leave-one-out with the smoother too (slower)")
     parser.add_argument("--no-consider", action="store_true", help="track as if the calibrated model were exact (track --no-consider)")
+    parser.add_argument("--refine", action="store_true",
+                        help="refine a model calibrated from N frames on the recording first, as `artic-est track` does")
     parser.add_argument("--no-keep-conventions", action="store_true",
                         help="--frames N: keep the joint solve's moves along the directions left to the priors "
                         "(calibrate(keep_conventions=False))")
@@ -279,7 +291,7 @@ def main() -> None:
     if "real" in parts:
         out["real"] = []
         for config in ("glove.yaml", "glove_coupled.yaml"):
-            r = bench_real(config, args.frames, args.loo_smooth, not args.no_consider, not args.no_keep_conventions)
+            r = bench_real(config, args.frames, args.loo_smooth, not args.no_consider, not args.no_keep_conventions, args.refine)
             print_real(r)
             out["real"].append(r)
     if args.save:
