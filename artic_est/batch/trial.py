@@ -144,7 +144,7 @@ def track_one(job: tuple[Trial, str, str, str | None], options: Options) -> Tria
     lines = [f"{SECTION}tracking {trial.markers} on {model_path}"]
     try:
         from ..files.angles import write_angles
-        from ..tracking.recording import REFINE_SECONDS, check_output_rate, refines_by_default, track_recording, tune_jerk_psd
+        from ..tracking.recording import check_output_rate, chosen_refine, track_recording, tune_jerk_psd
 
         with _warnings_into(lines):
             model = load_model(model_path)
@@ -155,10 +155,9 @@ def track_one(job: tuple[Trial, str, str, str | None], options: Options) -> Tria
                 model, scale = tune_jerk_psd(model, data.head(options.tune_seconds))
                 lines.append(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood "
                              "(--no-tune: as configured)")
-            refine = refines_by_default(model) if options.refine is None else options.refine
-            if refine and options.refine is None:
-                lines.append(f"refining the model on this recording (its first {REFINE_SECONDS:g} s): it was calibrated from a few "
-                             "frames by the joint solve (--no-refine: track it as calibrated)")
+            refine, notice = chosen_refine(model, options.refine)
+            if notice:
+                lines.append(notice)
             metrics = Metrics(model)
             filtered, smoothed = track_recording(model, data, options.output_hz, options.smooth, on_estimate=metrics.add, refine=refine)
             result = smoothed if smoothed is not None else filtered

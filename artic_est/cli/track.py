@@ -88,7 +88,7 @@ def print_track_summary(model: MarkerModel, track: Track, errors: np.ndarray | N
 def run_track(args: argparse.Namespace) -> int:
     from ..files.angles import check_angles_path, write_angles
     from ..sources.sim import read_truth, simulate, truth_path
-    from ..tracking.recording import REFINE_SECONDS, check_output_rate, refines_by_default, track_recording, tracking_errors, tune_jerk_psd
+    from ..tracking.recording import check_output_rate, chosen_refine, track_recording, tracking_errors, tune_jerk_psd
 
     check_angles_path(args.out)  # outputs and rates refused before any work
     per_frame = ([f"--out {args.out}"] if args.out.lower().endswith(".c3d") else []) + ([f"--filled {args.filled}"] if args.filled else [])
@@ -133,11 +133,9 @@ def run_track(args: argparse.Namespace) -> int:
     if not args.no_tune:
         model, scale = tune_jerk_psd(model, data.head(TUNE_SECONDS))
         print(f"jerk_psd x {scale:.3g}: the motion model scaled to this recording by maximum likelihood (--no-tune: as configured)")
-    if args.refine is None:
-        args.refine = refines_by_default(model)
-        if args.refine:
-            print(f"refining the model on this recording (its first {REFINE_SECONDS:g} s): it was calibrated from a few frames by the "
-                  "joint solve (--no-refine: track it as calibrated)")
+    args.refine, notice = chosen_refine(model, args.refine)
+    if notice:
+        print(notice)
     with Viewers(args, model) as viewers:
         filtered, smoothed = track_recording(model, data, args.output_hz, args.smooth, progress_bar("tracking"), viewers.on_estimate,
                                              refine=args.refine, consider=args.consider)

@@ -99,6 +99,16 @@ def refines_by_default(model: MarkerModel) -> bool:
     return model.param_covariance is not None and calibration is not None and not calibration.get("recording_frames")
 
 
+def chosen_refine(model: MarkerModel, refine: bool | None) -> tuple[bool, str | None]:
+    """`track`'s --refine / --no-refine (None: `refines_by_default`) and, when the default turned it on, the line that says so."""
+    if refine is not None:
+        return refine, None
+    if not refines_by_default(model):
+        return False, None
+    return True, (f"refining the model on this recording (its first {REFINE_SECONDS:g} s): it was calibrated from a few frames "
+                  "by the joint solve (--no-refine: track it as calibrated)")
+
+
 def make_filter(model: MarkerModel, record: bool = False, consider: bool = False, refine: bool = False, **options) -> JerkEKF:
     """The filter for a model: `ParameterEKF` to carry (consider) or refine its parameters' uncertainty, else `JerkEKF`.
 
