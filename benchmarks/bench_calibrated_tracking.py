@@ -34,7 +34,7 @@ every calibrated model, `--no-refine` none. `--frames all` is the whole-recordin
 
 `--start-frames N` starts the whole-recording calibration from the joint solve on N frames instead of
 `calibration.recording.RECORDING_START_FRAMES` (200): on the hand plugin (nominal) 800 brought the worst
-joint from 4.49x to 1.62x the true model on seed 0 (2.28x, little_dip, pooled over seeds 0-1), the
+joint from 4.49x to 1.62x the true model on seed 0 (2.28x, ring_dip, pooled over seeds 0-1), the
 joint solve 5.8x longer (175 s against 30 s).
 
 Run: python benchmarks/bench_calibrated_tracking.py [--quick] [--bodies finger hand thirdparty]

@@ -309,11 +309,16 @@ class MarkerModel:
             q_upper=self.upper,
         )
 
-    @property
+    @functools.cached_property
     def tangent_names(self) -> tuple[str, ...]:
-        """Name of each tangent coordinate (nv,): base_x..base_rz for a floating base, then the joints."""
-        base = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz") if self.floating else ()
-        return base + self.joint_names
+        """Name of each tangent coordinate (nv,): base_x..base_rz for a floating base, then each joint at its
+        `joint_tangent_index` (Pinocchio's order, which need not be the config's `joints:` order)."""
+        names = ["base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz"][: 6 if self.floating else 0]
+        names += [""] * (self.nv - len(names))
+        table = self.joint_table
+        for name, v in zip(table.names, table.v_index):
+            names[v] = name
+        return tuple(names)
 
     def joint_tangent_index(self, name: str) -> int:
         """Index in the tangent space (nv,) of a tracked joint."""

@@ -116,6 +116,16 @@ def test_floating_base_is_a_free_flyer_named_base():
     assert len(model.params.names[model.params.base]) == 0
 
 
+def test_tangent_names_follow_pinocchio_order_not_the_config_order():
+    """Regression: the hand's `joints:` list the middle finger before the little one, Pinocchio the other way; the
+    names once followed the config, so scores, plots and the .npz labelled one finger's std with another's name."""
+    model = MarkerModel.from_yaml(HAND)
+    assert list(model.joint_names) != sorted(model.joint_names, key=model.joint_tangent_index)  # the case at hand
+    assert [model.tangent_names[model.joint_tangent_index(n)] for n in model.joint_names] == list(model.joint_names)
+    assert model.tangent_names[:6] == ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")
+    assert len(model.tangent_names) == model.nv
+
+
 def test_copies_and_pickles_compute_their_own_kinematics(model_path):
     """Regression: a deep copy once read the original's stale joint placements."""
     import copy
