@@ -73,8 +73,10 @@ class History:
     """What the RTS smoother needs, one entry per update step (lists of arrays).
 
     Each entry k: time, dt from the previous entry [s], the filtered mean (q, [v | a]) and
-    covariance after the update, and whether the track restarted. `jerk_psd` (nv,) is the motion
-    model the filter ran with (the smoother predicts with the same).
+    covariance after the update, the update's own step of the state (3 nv,) [dq | dv | da] (what the
+    markers moved it by, before the joint limits held it: zeros without an update or at a restart),
+    and whether the track restarted. `jerk_psd` (nv,) is the motion model the filter ran with (the
+    smoother predicts with the same).
     """
 
     jerk_psd: Array
@@ -84,6 +86,7 @@ class History:
     q_filt: list = field(default_factory=list)
     va_filt: list = field(default_factory=list)
     cov_filt: list = field(default_factory=list)
+    update: list = field(default_factory=list)
     restart: list = field(default_factory=list)
 
 
@@ -197,18 +200,22 @@ class JerkEKF:
             return self._restart(t, frame)
         record = self.history is not None
         dt = self._predict_to(t)
+        va_predicted = self.va.copy() if record else self.va
         used, gated, q_std, n_used, n_gated, nis, logdet = self._measure(t, frame)
         self._q_std = q_std
+        update = np.zeros(3 * self.nv) if record else None
         if n_used:
             dof = 3 * n_used + len(self._coupling)
             self.log_likelihood -= 0.5 * (nis + logdet + dof * LOG_2PI)
+            if update is not None:
+                update[: self.nv], update[self.nv :] = self._dq, self.va - va_predicted
             self._apply(self._dq)
             self._last_update = t
         self._bad_frames = self._bad_frames + 1 if n_gated > n_used and n_gated + n_used >= 2 else 0
         if (n_gated or n_used) and persistent_gating(self._gated_since, used, gated, t) > self.marker_lost_s:
             self._bad_frames = self.lost_frames  # restart at the next frame (0 when nothing is gated)
-        if record:
-            self._record(t, dt, restart=False)
+        if update is not None:
+            self._record(t, dt, restart=False, update=update)
         return self._estimate(t, q_std, used, gated, nis, n_used, len(self._coupling) if n_used else 0)
 
     def warm_up(self) -> None:
@@ -342,7 +349,7 @@ class JerkEKF:
         self._q_std = np.sqrt(np.diag(self.cov)[: self.nv])
         if self.history is not None:
             dt = 0.0 if not self.history.time else t - self.history.time[-1]
-            self._record(t, dt, restart=True)
+            self._record(t, dt, restart=True, update=np.zeros(3 * self.nv))
         return self._estimate(t, self._q_std.copy(), visible, np.zeros_like(visible), reacquired=True)
 
     def _initial_covariance(self, q: Array, visible: npt.NDArray[np.bool_]) -> Array:
@@ -368,7 +375,7 @@ class JerkEKF:
             t, self.q, self.va[:nv].copy(), self.va[nv:].copy(), q_std, q_cov, nis, 3 * n_used + n_coupled, used, gated, reacquired
         )
 
-    def _record(self, t: float, dt: float, restart: bool) -> None:
+    def _record(self, t: float, dt: float, restart: bool, update: Array) -> None:
         h = self.history
         assert h is not None  # recorded only with a history
         h.time.append(t)
@@ -376,4 +383,5 @@ class JerkEKF:
         h.q_filt.append(self.q.copy())
         h.va_filt.append(self.va.copy())
         h.cov_filt.append(self.cov.copy())
+        h.update.append(update)
         h.restart.append(restart)

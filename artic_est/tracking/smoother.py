@@ -11,7 +11,12 @@ The prediction is the model's, not the one the filter stored: the filter holds i
 the joint limits and caps a joint's variance at what its range allows, and a smoother that took
 that clamped mean and capped covariance as x_p and P_p would amplify the difference through a
 gain C grown by the cap (measured: a PIP joint smoothed to 371° after a 0.4 s gap at a limit).
-Smoothed configurations are held inside the joint limits. A track restart (re-acquisition by
+The filter also holds its mean inside the limits, and at a limit stops the velocity and
+acceleration outwards; the smoother corrects the state each update's own step made of the
+prediction (`History.update`), not the held one: a hold is no measurement, and taken as one its
+velocity jump was carried backwards by the gain (measured: the hand's ring DIP, seen by its
+marker throughout, smoothed 50° off over 0.4 s before the filter touched its lower limit).
+Smoothed configurations are then held inside the joint limits. A track restart (re-acquisition by
 IK) starts a new segment: nothing is smoothed across it.
 
 `fall_back_to_filter` then keeps two things from the filter, deciding from the markers and the filter's
@@ -76,24 +81,43 @@ def rts_smooth(model: MarkerModel, history: History) -> Smoothed:
         raise ValueError("the filter history is empty: run JerkEKF(model, record=True) over a recording first")
     nv = model.nv
     n = len(history.time)
-    q = np.array(history.q_filt)
-    va = np.array(history.va_filt)
+    q_f, va_f = np.array(history.q_filt), np.array(history.va_filt)
     cov = np.array(history.cov_filt)
     psd = np.ascontiguousarray(history.jerk_psd, dtype=float)
+    q_pred, va_pred = _predictions(model, q_f, va_f, history)
+    # the filtered states as the markers alone made them: predicted, then the update's own step (not held at a limit)
+    q, va = q_f.copy(), va_f.copy()
+    update = np.array(history.update)
+    for k in range(1, n):
+        if not history.restart[k]:
+            q[k] = model.integrate(q_pred[k], update[k, :nv])
+            va[k] = va_pred[k] + update[k, nv:]
     delta = np.empty(3 * nv)
     for k in range(n - 2, -1, -1):
         if history.restart[k + 1]:
             continue
-        dt = history.dt[k + 1]
-        v, a = va[k, :nv], va[k, nv:]  # still the filtered state at k
-        q_pred = model.integrate(q[k], (v + 0.5 * dt * a) * dt)
-        delta[:nv] = model.difference(q_pred, q[k + 1])
-        delta[nv : 2 * nv] = va[k + 1, :nv] - (v + dt * a)
-        delta[2 * nv :] = va[k + 1, nv:] - a
-        correction, cov[k] = rts_step(cov[k], cov[k + 1], delta, dt, psd)
-        q[k] = model.clip(model.integrate(q[k], correction[:nv]))
+        delta[:nv] = model.difference(q_pred[k + 1], q[k + 1])
+        delta[nv:] = va[k + 1] - va_pred[k + 1]
+        correction, cov[k] = rts_step(cov[k], cov[k + 1], delta, history.dt[k + 1], psd)
+        q[k] = model.integrate(q[k], correction[:nv])
         va[k] += correction[nv:]
+    q = np.array([model.clip(x) for x in q])
     return Smoothed(np.array(history.time), q, va[:, :nv], va[:, nv:], cov)
+
+
+def _predictions(model: MarkerModel, q_f: Array, va_f: Array, history: History) -> tuple[Array, Array]:
+    """The jerk model's prediction of each update's state (K, nq) and (K, 2 nv) from the filtered one before it,
+    with no joint limit (the filtered state where a track restarts)."""
+    nv = model.nv
+    q_pred, va_pred = q_f.copy(), va_f.copy()
+    for k in range(1, len(q_f)):
+        if history.restart[k]:
+            continue
+        dt = history.dt[k]
+        v, a = va_f[k - 1, :nv], va_f[k - 1, nv:]
+        q_pred[k] = model.integrate(q_f[k - 1], (v + 0.5 * dt * a) * dt)
+        va_pred[k, :nv], va_pred[k, nv:] = v + dt * a, a
+    return q_pred, va_pred
 
 
 WORSE_FIT = 1.5

@@ -13,7 +13,7 @@ from artic_est.tracking.recording import filter_recording, smoothed_track, track
 from artic_est.tracking.smoother import fall_back_to_filter, prior_dominated, rts_smooth
 
 from conftest import INDEX_FINGER, assert_close
-from hands import FINGERS, GLOVE
+from hands import FINGERS, GLOVE, HAND
 from tracks import random_spd, scores, transition_matrix
 
 
@@ -55,16 +55,19 @@ def glove_run():
 
 
 def test_on_the_glove_the_joints_left_to_the_prior_are_not_smoothed_worse_than_filtered(glove_run):
-    """The plain backward pass smoothed the glove's DIP to 1.17x the filter's RMSE (σ 5-12° on 20-30° errors);
-    kept from the filter, conditioned on the smoothed MCP, every joint is as good or better, the MCP still smoothed."""
+    """The plain backward pass smooths the glove's PIP/DIP split with a σ it does not have (coverage 0.45-0.67 here;
+    RMSE up to 1.13x the filter's on other seeds); kept from the filter, conditioned on the smoothed MCP, every joint
+    is as good or better with the filter's coverage, the MCP still smoothed."""
     glove, data, truth, filtered, history = glove_run
     raw = rts_smooth(glove, history)
     guarded = fall_back_to_filter(glove, raw, history, data.times, data.markers)
-    rmse_f = scores(glove, filtered, truth)[0]
-    ratio_raw, ratio = (scores(glove, smoothed_track(glove, s, filtered), truth)[0] / rmse_f for s in (raw, guarded))
+    rmse_f, coverage_f = scores(glove, filtered, truth)
+    (rmse_raw, coverage_raw), (rmse, coverage) = (scores(glove, smoothed_track(glove, s, filtered), truth) for s in (raw, guarded))
+    ratio = rmse / rmse_f
     split = [glove.joint_tangent_index(f"{f}_{j}") for f in FINGERS for j in ("pip", "dip")]
     mcp = [glove.joint_tangent_index(f"{f}_mcp_{j}") for f in FINGERS for j in ("abd", "flex")]
-    assert np.max(ratio_raw[split]) > 1.1, ratio_raw[split]  # the case this guards: worse before
+    assert np.all(coverage_raw[split] < 0.75), coverage_raw[split]  # the case this guards: overconfident
+    assert np.all(coverage[split] >= coverage_f[split] - 0.03), (coverage[split], coverage_f[split])
     assert np.all(ratio <= 1.0), dict(zip(glove.tangent_names, ratio.round(3)))
     assert np.all(ratio[mcp] < 0.7), ratio[mcp]
     assert set(guarded.kept_joints) == {glove.tangent_names[k] for k in split} and guarded.kept_filtered == 0
@@ -82,3 +85,17 @@ def test_a_joint_left_to_the_prior_takes_the_joints_moving_the_same_markers(path
     variance[:, model.joint_tangent_index(wide)] = (0.3 * model.joint_table.span[model.joint_table.names.index(wide)]) ** 2  # ... but one
     assert {model.tangent_names[k] for k in np.flatnonzero(prior_dominated(model, variance))} == kept
     assert not prior_dominated(model, np.full_like(variance, 1e-4)).any()
+
+
+def test_a_joint_the_filter_held_at_a_limit_is_not_smoothed_away_from_its_markers():
+    """Regression: at a limit the filter stops the velocity outwards, and the smoother took that hold as data: the
+    hand's ring DIP, its marker seen throughout, was smoothed 50° off over the 0.4 s before the filter touched its
+    lower limit (1.37x the filter's RMSE, coverage 0.60). The smoother now corrects what the updates made (its DIP bands
+    are still optimistic: coverage 0.71-0.84 against the filter's 0.89-0.95)."""
+    hand = MarkerModel.from_yaml(HAND)
+    data, truth = simulate(hand, seconds=5.0, rate=480.0, noise=0.003, occlusion=0.1, seed=1)
+    filtered, smoothed = track_recording(hand, data, smooth=True)
+    (rmse_f, _), (rmse_s, coverage_s) = scores(hand, filtered, truth), scores(hand, smoothed, truth)
+    joints = hand.joint_table.v_index
+    assert np.all(rmse_s[joints] <= rmse_f[joints]), dict(zip(hand.tangent_names, (rmse_s / rmse_f).round(3)))
+    assert np.all(coverage_s[joints] >= 0.65), dict(zip(hand.tangent_names, coverage_s.round(2)))
