@@ -35,7 +35,8 @@ every calibrated model, `--no-refine` none. `--frames all` is the whole-recordin
 `--start-frames N` starts the whole-recording calibration from the joint solve on N frames instead of
 `calibration.recording.RECORDING_START_FRAMES` (200): on the hand plugin (nominal) 800 brought the worst
 joint from 4.49x to 1.62x the true model on seed 0 (2.28x, ring_dip, pooled over seeds 0-1), the
-joint solve 5.8x longer (175 s against 30 s).
+joint solve 5.8x longer (175 s against 30 s); over seeds 0-2 (pooled) only 2.86x -> 2.37x worst, median 1.23x -> 1.21x,
+the whole calibration 1.14-1.22x longer.
 
 Run: python benchmarks/bench_calibrated_tracking.py [--quick] [--bodies finger hand thirdparty]
      [--frames 20 200 all] [--conditions ...] [--seconds 20] [--seeds 1] [--refine | --no-refine] [--start-frames N] [--save OUT.json]
