@@ -3,9 +3,12 @@
 Per joint: RMSE [deg] and 2-sigma coverage of the filter (rows at 1 kHz) and of the RTS smoother,
 over several seeds, after 0.5 s of convergence; the jerk model scaled to each recording by maximum
 likelihood as `artic-est track` does (`--no-tune`: the plugin's jerk_psd as configured). `--plot fig.png` draws the error norm and the
-covariance norm over time (Fig. 4's lower panels) for the first seed.
+covariance norm over time (Fig. 4's lower panels) for the first seed. Below the table, per occlusion: the
+smoother's RMSE over the filter's at the same rows (the marker frames), per joint (median, worst), and the lowest
+2σ coverage of each.
 
-Run: python benchmarks/bench_tracking.py [--seeds 5] [--seconds 10] [--plugin index_finger] [--no-tune] [--save out.json]
+Run: python benchmarks/bench_tracking.py [--seeds 5] [--seconds 10] [--plugin index_finger | --config FILE.yaml]
+     [--rate 480] [--no-tune] [--save out.json]
 """
 
 from __future__ import annotations
@@ -35,6 +38,8 @@ def scores(model, track, truth):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--plugin", default="index_finger")
+    parser.add_argument("--config", metavar="FILE.yaml", help="a body config instead of a plugin (e.g. plugins/hand/glove.yaml)")
+    parser.add_argument("--rate", type=float, default=480.0, help="marker rate [Hz]")
     parser.add_argument("--seeds", type=int, default=5)
     parser.add_argument("--seconds", type=float, default=10.0)
     parser.add_argument("--occlusions", type=float, nargs="+", default=[0.1, 0.5])
@@ -42,17 +47,17 @@ def main() -> None:
     parser.add_argument("--plot", metavar="FILE", help="error and covariance norm over time (first seed)")
     parser.add_argument("--save", metavar="FILE", help="write the figures as JSON")
     args = parser.parse_args()
-    model = MarkerModel.from_plugin(args.plugin)
+    model = MarkerModel.from_yaml(args.config) if args.config else MarkerModel.from_plugin(args.plugin)
     results = {}
     curves = {}
     for occlusion in args.occlusions:
-        rows = {"filter": [], "smoother": []}
+        rows = {"filter": [], "smoother": [], "filter at frames": []}
         for seed in range(args.seeds):
-            data, truth = simulate(model, seconds=args.seconds, rate=480.0, noise=0.003, occlusion=occlusion, seed=seed)
+            data, truth = simulate(model, seconds=args.seconds, rate=args.rate, noise=0.003, occlusion=occlusion, seed=seed)
             tuned = model if args.no_tune else tune_jerk_psd(model, data)[0]
             filtered, _ = track_recording(tuned, data, output_hz=model.predict_hz)
-            _, smoothed = track_recording(tuned, data, smooth=True)
-            for name, track in (("filter", filtered), ("smoother", smoothed)):
+            at_frames, smoothed = track_recording(tuned, data, smooth=True)
+            for name, track in (("filter", filtered), ("smoother", smoothed), ("filter at frames", at_frames)):
                 rmse, coverage, errors = scores(tuned, track, truth)
                 rows[name].append((rmse, coverage))
                 if seed == 0 and name == "filter":
@@ -67,14 +72,27 @@ def main() -> None:
     names = model.tangent_names
     tuning = "jerk_psd as configured" if args.no_tune else "jerk_psd tuned per recording (maximum likelihood)"
     print(
-        f"{args.plugin}: {args.seeds} seeds x {args.seconds:g} s, 480 Hz markers, 3 mm noise, rows at {model.predict_hz:g} Hz, {tuning}\n"
+        f"{args.config or args.plugin}: {args.seeds} seeds x {args.seconds:g} s, {args.rate:g} Hz markers, 3 mm noise, "
+        f"filter rows at {model.predict_hz:g} Hz, {tuning}\n"
     )
     print("| occlusion | estimator | " + " | ".join(f"{n} RMSE deg (2σ cov.)" for n in names) + " |")
     print("|---|---|" + "---|" * len(names))
     for occlusion, by_name in results.items():
         for name, r in by_name.items():
+            if name == "filter at frames":
+                continue
             cells = " | ".join(f"{e:.2f} ({c:.2f})" for e, c in zip(r["rmse_deg"], r["coverage"]))
             print(f"| {occlusion:.0%} | {name} | {cells} |")
+    print()
+    joints = model.joint_table.v_index
+    for occlusion, by_name in results.items():
+        smoother, filter_ = by_name["smoother"], by_name["filter at frames"]
+        ratio = (np.array(smoother["rmse_deg"]) / np.array(filter_["rmse_deg"]))[joints]
+        cov_s, cov_f = np.array(smoother["coverage"])[joints], np.array(filter_["coverage"])[joints]
+        worst, low_s, low_f = (model.joint_table.names[int(i)] for i in (np.argmax(ratio), np.argmin(cov_s), np.argmin(cov_f)))
+        print(f"{occlusion:.0%} occlusion, smoother / filter RMSE at the marker frames, per joint: median {np.median(ratio):.2f}, "
+              f"worst {ratio.max():.2f} ({worst}); lowest 2σ coverage: smoother {cov_s.min():.2f} ({low_s}), "
+              f"filter {cov_f.min():.2f} ({low_f})")
     if args.plot:
         import matplotlib
 
