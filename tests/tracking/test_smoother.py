@@ -99,3 +99,27 @@ def test_a_joint_the_filter_held_at_a_limit_is_not_smoothed_away_from_its_marker
     joints = hand.joint_table.v_index
     assert np.all(rmse_s[joints] <= rmse_f[joints]), dict(zip(hand.tangent_names, (rmse_s / rmse_f).round(3)))
     assert np.all(coverage_s[joints] >= 0.65), dict(zip(hand.tangent_names, coverage_s.round(2)))
+
+
+def test_the_history_records_each_update_as_the_step_from_the_prediction(finger, recording):
+    """Where no joint limit acted, the jerk model's prediction from the previous filtered state plus the recorded update
+    is the filtered state; a restart records no update."""
+    data, _ = recording
+    _, ekf = filter_recording(finger, data, record=True)
+    h, nv = ekf.history, finger.nv
+    lower, upper = finger.joint_table.lower, finger.joint_table.upper
+    checked = 0
+    for k in range(1, len(h.time)):
+        if h.restart[k]:
+            assert not np.any(h.update[k])
+            continue
+        dt, v, a = h.dt[k], h.va_filt[k - 1][:nv], h.va_filt[k - 1][nv:]
+        predicted = finger.integrate(h.q_filt[k - 1], (v + 0.5 * dt * a) * dt)
+        q = finger.integrate(predicted, h.update[k][:nv])
+        inside = [np.all((x > lower) & (x < upper)) for x in (finger.joint_values(predicted), finger.joint_values(q))]
+        if all(inside):
+            va = np.concatenate([v + dt * a, a]) + h.update[k][nv:]
+            assert_close(q, h.q_filt[k], atol=1e-9)
+            assert_close(va, h.va_filt[k], atol=1e-6)
+            checked += 1
+    assert checked > 0.9 * len(h.time)
