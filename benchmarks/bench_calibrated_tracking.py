@@ -24,7 +24,8 @@ and with the largest `--frames` entry must not make tracking worse than the conf
 
 Bodies: `finger` (the index finger plugin, 4 DOF, 7 markers), `hand` (the hand plugin, floating,
 26 DOF, 18 markers), `thirdparty` (the Allegro right hand shipped by the PyPI package
-`example-robot-data`, floating, 22 DOF, our 30 markers: see third_party.py).
+`example-robot-data`, floating, 22 DOF, our 30 markers: see third_party.py), or a config of yours (`--bodies FILE.yaml`,
+2 mm noise).
 
 The two library calls sit in `calibrate_model` and `track` below, one place each. As `artic-est track`
 does, a model calibrated from N frames (the joint solve) is refined on the recording it tracks
@@ -38,7 +39,7 @@ joint from 4.49x to 1.62x the true model on seed 0 (2.28x, ring_dip, pooled over
 joint solve 5.8x longer (175 s against 30 s); over seeds 0-2 (pooled) only 2.86x -> 2.37x worst, median 1.23x -> 1.21x,
 the whole calibration 1.14-1.22x longer.
 
-Run: python benchmarks/bench_calibrated_tracking.py [--quick] [--bodies finger hand thirdparty]
+Run: python benchmarks/bench_calibrated_tracking.py [--quick] [--bodies finger hand thirdparty FILE.yaml]
      [--frames 20 200 all] [--conditions ...] [--seconds 20] [--seeds 1] [--refine | --no-refine] [--start-frames N] [--save OUT.json]
 
 BLAS threads are set to 1 (OPENBLAS_NUM_THREADS, unless already set).
@@ -107,7 +108,9 @@ DEFAULTS = {"bodies": ["finger", "hand", "thirdparty"], "frames": ["20", "200", 
 
 
 def load_body(name: str) -> tuple[MarkerModel, float, str]:
-    """(model, marker noise std [m], description) of a body."""
+    """(model, marker noise std [m], description) of a body: a named one, or a config YAML's path (2 mm noise)."""
+    if name.endswith((".yaml", ".yml")):
+        return MarkerModel.from_yaml(name), 0.002, f"{name} (a config of yours)"
     if name == "finger":
         return MarkerModel.from_plugin("index_finger"), 0.003, "index finger plugin"
     if name == "hand":
@@ -272,7 +275,8 @@ def parse_frames(values: list[str]) -> list[str]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument(
-        "--bodies", nargs="+", choices=("finger", "hand", "thirdparty"), help="bodies (default: all three; --quick: finger)"
+        "--bodies", nargs="+", metavar="BODY",
+        help="finger, hand, thirdparty, or a config's FILE.yaml (any body of yours; 2 mm noise) (default: the three; --quick: finger)",
     )
     parser.add_argument("--frames", nargs="+", metavar="N|all", help="calibration frame counts (default 20 200 all; --quick: 20 200)")
     parser.add_argument(
@@ -303,6 +307,9 @@ def main() -> None:
     CONSIDER = False if args.no_consider else None
     preset = QUICK if args.quick else DEFAULTS
     bodies = args.bodies or preset["bodies"]
+    unknown = [b for b in bodies if b not in ("finger", "hand", "thirdparty") and not b.endswith((".yaml", ".yml"))]
+    if unknown:
+        raise SystemExit(f"--bodies: {unknown[0]!r} is none of finger, hand, thirdparty, nor a config's .yaml path")
     frames = parse_frames(args.frames or preset["frames"])
     conditions = args.conditions or preset["conditions"]
     start = time.perf_counter()
@@ -324,7 +331,7 @@ def main() -> None:
         log(f"{body}: {description}, nv {model.nv}, {model.n_markers} markers")
         calibrate(model, simulate(model, seconds=0.2, noise=noise, seed=99)[0].markers, frames=5)  # warm-up (numba)
         cases = {}
-        rng_seed = {"finger": 0, "hand": 1, "thirdparty": 2}[body]
+        rng_seed = {"finger": 0, "hand": 1, "thirdparty": 2}.get(body, 3)
         cases["perturbed"] = run_case(
             model, noise,
             lambda s, model=model, seed=rng_seed: perturbed_subject(model, np.random.default_rng([seed, s]), 0.0035, told_only=True),

@@ -14,7 +14,9 @@ predicted from the others. Here:
 
 - start: the joint MAP on a spread-out subset (fast, near the answer), its conventions the input's
   (where the zero pose puts a lone marker: the joint MAP drifts there, `identifiability.told_part`
-  undoes it); the jerk model is tuned there by maximum likelihood;
+  undoes it); the jerk model is tuned there by maximum likelihood, one scale and then each
+  coordinate's (`tune_coordinates`: the motion model is the fit's referee, and a compromise between
+  joints that move unlike one another biases it along the weakly told directions);
 - variables: the identifiable directions only, scaled by the subset's posterior std;
 - Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of the recording, then
   all of it twice), each with the markers the filter uses at its start held (a pass with nothing
@@ -27,7 +29,8 @@ predicted from the others. Here:
 
 Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames, all but ~7 of them
 held passes in lockstep at 1/4 (a batch) to 1/2 (alone) of a filter pass's time (the index finger: 27
-directions, 10,000 frames in 12-15 s of CPU, 13 s on 2 cores).
+directions, 10,000 frames in 12-15 s of CPU, 13 s on 2 cores), and the densities' 3 · (2 nv + 2) held passes
+over the first 20 s (1-2 s on a finger, ~57 s on the 26-coordinate hand plugin).
 """
 
 from __future__ import annotations
@@ -151,6 +154,42 @@ def fit_recording(
     finally:
         passes.close()
     return RecordingFit(p, final.likelihood, steps, passes.count)
+
+
+PSD_SWEEPS = 3  # of `tune_coordinates`
+PSD_STEP = 0.5  # its first step in log10 of a coordinate's scale, halved each sweep
+PSD_RANGE = 2.0  # how far it goes from the start's scale, in log10
+
+
+def tune_coordinates(passes: _Passes, p: Array, psd: Array, frames: int) -> Array:
+    """The jerk spectral density of each tangent coordinate (nv,) by maximum likelihood over the first `frames` frames at p.
+
+    One scale for every coordinate (`tune_jerk_psd`) compromises between joints that move unlike
+    one another, and the fit then bends the model along the directions the markers tell weakly
+    to make the compromise's predictions fit (a thumb with a lone distal marker: the IP length
+    6 mm off at 5σ, 36 nats above the truth; per coordinate, 0.5 mm). Each sweep steps every
+    coordinate's log-scale to the peak of a parabola through ±`PSD_STEP` (halved each sweep), the
+    2 nv + 1 held passes in lockstep, and keeps the step where the likelihood rises.
+    """
+    held = passes.run(p, frames).used.copy()
+    nv = len(psd)
+    x, step = np.zeros(nv), PSD_STEP
+    for _ in range(PSD_SWEEPS):
+        trials = np.vstack([x, x + step * np.eye(nv), x - step * np.eye(nv)])
+        _, likelihood = passes.held([p] * len(trials), frames, held, psd * 10.0 ** trials)
+        base, up, down = likelihood[0], likelihood[1 : nv + 1], likelihood[nv + 1 :]
+        curvature, slope = (up + down - 2.0 * base) / step**2, (up - down) / (2.0 * step)
+        move = np.where(curvature < 0, -slope / np.where(curvature < 0, curvature, -1.0), 2.0 * step * np.sign(slope))
+        move = np.clip(move, -2.0 * step, 2.0 * step)
+        for _ in range(3):  # the coordinates' moves together: halve until the likelihood rises
+            trial = np.clip(x + move, -PSD_RANGE, PSD_RANGE)
+            _, value = passes.held([p], frames, held, (psd * 10.0**trial)[None])
+            if value[0] > base:
+                x = trial
+                break
+            move = 0.5 * move
+        step *= 0.5
+    return psd * 10.0**x
 
 
 class _Objective:
@@ -288,8 +327,13 @@ def calibrate_recording(
     told = np.clip(told, model.params.lower, model.params.upper)
     begin = model.with_params(told, marker_std=first.model.config.marker_std)  # the input's prior; the noise the residuals show
     data = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0]))
-    _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))
-    psd = begin.jerk_psd * scale
+    _, scale = tune_jerk_psd(begin, data.head(TUNE_SECONDS))  # one scale, then each coordinate's
+    head = data.head(TUNE_SECONDS)
+    passes = _Passes(begin, head.times, head.markers, min(2, os.cpu_count() or 1), 2 * begin.nv + 1, {"jerk_psd": begin.jerk_psd * scale})
+    try:
+        psd = tune_coordinates(passes, begin.p, begin.jerk_psd * scale, len(head))
+    finally:
+        passes.close()
     fit = fit_recording(begin, times, markers, first.information, progress=progress, jerk_psd=psd)
     # the posterior: the recording's information at the estimate, the prior of the input model
     work = begin.with_params(fit.params)

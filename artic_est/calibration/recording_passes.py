@@ -127,19 +127,23 @@ class _Passes:
         chosen, options = (self.markers[:frames], self.options) if held is None else (self._chosen(frames, held), self.held_options)
         return _run(self.model, self.times[:frames], chosen, keep_whitening, **options)
 
-    def held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[list[Array], Array]:
-        """The predicted markers (frames, M, 3) and the log-likelihood of the held-marker pass at each p (B,), in parallel where forked."""
+    def held(
+        self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_], psds: Array | None = None
+    ) -> tuple[list[Array], Array]:
+        """The predicted markers (frames, M, 3) and the log-likelihood of the held-marker pass at each p (B,), each with its
+        jerk spectral densities psds (B, nv) (default the options'), in parallel where forked."""
         self.count += len(ps)
         shares = [list(share) for share in np.array_split(np.arange(len(ps)), min(self.workers, len(ps)))]
         if self.pool is None or len(shares) == 1:
-            out = [self._held(ps, frames, held)]
+            out = [self._held(ps, frames, held, psds)]
         else:
             batches = [[ps[i] for i in share] for share in shares]
-            out = list(self.pool.map(_forked_held, batches, [frames] * len(shares), [held] * len(shares)))
+            mine = [None if psds is None else psds[share] for share in shares]
+            out = list(self.pool.map(_forked_held, batches, [frames] * len(shares), [held] * len(shares), mine))
         return [predicted for share in out for predicted in share[0]], np.concatenate([share[1] for share in out])
 
-    def _held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
-        return self.lockstep.run(ps, self.times[:frames], self._chosen(frames, held), **self.options)
+    def _held(self, ps: list[Array], frames: int, held: npt.NDArray[np.bool_], psds: Array | None = None) -> tuple[Array, Array]:
+        return self.lockstep.run(ps, self.times[:frames], self._chosen(frames, held), psds, **self.options)
 
     def _chosen(self, frames: int, held: npt.NDArray[np.bool_]) -> Array:
         return np.where(held[..., None], self.markers[:frames], np.nan)
@@ -152,6 +156,6 @@ class _Passes:
 _FORKED: _Passes | None = None
 
 
-def _forked_held(ps: list[Array], frames: int, held: npt.NDArray[np.bool_]) -> tuple[Array, Array]:
+def _forked_held(ps: list[Array], frames: int, held: npt.NDArray[np.bool_], psds: Array | None) -> tuple[Array, Array]:
     assert _FORKED is not None
-    return _FORKED._held(ps, frames, held)
+    return _FORKED._held(ps, frames, held, psds)

@@ -23,10 +23,11 @@ def predict_all(
     q: np.ndarray, va: np.ndarray, cov: np.ndarray, dt: float, psd: np.ndarray, max_variance: np.ndarray, q_std: np.ndarray,
     dq: np.ndarray, euclidean: bool, q_index: np.ndarray, v_index: np.ndarray, lower: np.ndarray, upper: np.ndarray,
 ) -> None:
-    """`predict_state` of every filter over dt [s]: q (B, nq) (Euclidean), va (B, 2 nv), cov (B, 3 nv, 3 nv), q_std (B, nv) in
-    place; dq (B, nv) gets each q increment (for a model that is not Euclidean, to apply outside)."""
+    """`predict_state` of every filter over dt [s], each with its jerk spectral densities psd (B, nv): q (B, nq) (Euclidean),
+    va (B, 2 nv), cov (B, 3 nv, 3 nv), q_std (B, nv) in place; dq (B, nv) gets each q increment (for a model that is not
+    Euclidean, to apply outside)."""
     for b in range(q.shape[0]):
-        dq[b] = predict_state(va[b], cov[b], dt, psd, max_variance, q_std[b])
+        dq[b] = predict_state(va[b], cov[b], dt, psd[b], max_variance, q_std[b])
         if euclidean:
             q[b] += dq[b]
             enforce_limits(q[b], va[b], q_index, v_index, lower, upper)

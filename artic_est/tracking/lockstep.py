@@ -30,14 +30,18 @@ class Lockstep:
     def __init__(self, model: MarkerModel, size: int) -> None:
         self.models = [model.with_params(model.p) for _ in range(size)]
 
-    def run(self, ps: list[Array], times: Array, markers: Array, **options) -> tuple[Array, Array]:
+    def run(self, ps: list[Array], times: Array, markers: Array, psds: Array | None = None, **options) -> tuple[Array, Array]:
         """The filter with nothing gated (`gate_probability` 1) at each p of ps (at most `size`) over frames (T, M, 3) [m] at
-        times (T,) [s], NaN = missing: its predicted markers (B, T, M, 3) [m] (NaN where it did not update) and the
-        log-likelihood of its markers (B,) (`JerkEKF.log_likelihood`)."""
+        times (T,) [s], NaN = missing, each with its jerk spectral densities psds (B, nv) (default the options'): its
+        predicted markers (B, T, M, 3) [m] (NaN where it did not update) and the log-likelihood of its markers (B,)
+        (`JerkEKF.log_likelihood`)."""
+        if len(ps) > len(self.models):
+            raise ValueError(f"{len(ps)} parameter vectors for a lockstep of {len(self.models)} filters")
         models = self.models[: len(ps)]
         for m, p in zip(models, ps):
             m.set_params(p)
-        filters = [JerkEKF(m, **{**options, "gate_probability": 1.0}) for m in models]
+        own = [{} if psds is None else {"jerk_psd": psd} for psd in (psds if psds is not None else ps)]
+        filters = [JerkEKF(m, **{**options, **mine, "gate_probability": 1.0}) for m, mine in zip(models, own)]
         first, model = filters[0], models[0]
         b_count, nv, n_markers = len(ps), model.nv, model.n_markers
         q = np.empty((b_count, model.nq))
@@ -57,7 +61,7 @@ class Lockstep:
         coupling = first._coupling
         coupling_residual = np.zeros((b_count, len(coupling)))
         euclidean, limits = first._euclidean, first._limits
-        predicting: tuple = (first.psd, first._max_variance, q_std, dq, euclidean, *limits)
+        predicting: tuple = (np.stack([f.psd for f in filters]), first._max_variance, q_std, dq, euclidean, *limits)
         updating: tuple = (first.variance, first.gate, coupling, coupling_residual, first._coupling_variance, dq, used, gated, q_std,
                     n_used, log_likelihood, q, euclidean, *limits)  # fmt: skip
         # each filter's kinematics at its q: Pinocchio's pass, read in place (or, if its layout differs, the model's copy)

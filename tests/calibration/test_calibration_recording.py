@@ -1,5 +1,5 @@
 """The whole-recording calibration (recording.py, `frames="all"` with times): near its floor, increasing times, the
-config's conventions kept.
+config's conventions kept, each coordinate's jerk density tuned (a thumb whose joints move unlike one another).
 """
 
 from __future__ import annotations
@@ -10,11 +10,14 @@ import pytest
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.calibration.identifiability import DEFAULT_THRESHOLD, frame_information
+from artic_est.calibration.recording import tune_coordinates
+from artic_est.calibration.recording_passes import _Passes
+from artic_est.calibration.subjects import perturbed_subject
 from artic_est.errors import CalibrationError
 from artic_est.sources import simulate
 from artic_est.tracking.recording import refines_by_default
 
-from conftest import INDEX_FINGER
+from conftest import INDEX_FINGER, MODELS
 from subjects import subject
 
 
@@ -65,3 +68,33 @@ def test_whole_recording_calibration_keeps_the_configs_conventions(finger):
     assert conventions.shape[1] >= 1
     moved = ((whole.params - finger.p)[free] / std[free]) @ conventions  # in prior stds
     assert np.abs(moved).max() < 0.05, moved.round(3)
+
+
+def test_each_coordinates_jerk_density_follows_its_own_motion(finger):
+    """Sinusoids of one frequency and amplitudes 0.1-0.6 rad: the white-noise-jerk density that predicts each best goes as
+    its amplitude² (measured within 0.7-1.8x of that over 3 seeds, a 36x spread), which one scale for all cannot give."""
+    rng = np.random.default_rng(0)
+    times = np.arange(0.0, 10.0, 1.0 / 480.0)
+    amplitude = np.array([0.1, 0.4, 0.6, 0.15])
+    q = np.array([0.0, 0.6, 0.8, 0.6]) + amplitude * np.sin(2.0 * np.pi * times[:, None] + rng.uniform(0, 2 * np.pi, 4))
+    markers = np.stack([finger.positions(row) for row in q]) + rng.normal(0.0, 0.001, (len(times), finger.n_markers, 3))
+    start = np.full(4, 1e3)
+    passes = _Passes(finger, times, markers, 1, 9, {"jerk_psd": start})
+    psd = tune_coordinates(passes, finger.p, start, len(times))
+    shape = psd / amplitude**2
+    assert np.all(shape / np.median(shape) > 0.5) and np.all(shape / np.median(shape) < 2.0), psd.round(0)
+
+
+def test_a_thumb_whose_joints_move_unlike_one_another_is_calibrated_within_its_std():
+    """A body no plugin resembles (tests/models/thumb.yaml: a lone marker on the distal phalanx, two on the base), a subject
+    off the config in what the markers tell, 20 s at 480 Hz, 2 mm noise: every identifiable length and offset within 3
+    of its calibrated std (measured 1.7). With one jerk scale for every joint the fit bent the IP length 6.3 mm off
+    (5.5 std) and the distal marker's offset 6.7 mm, 36 nats above the truth's likelihood: the IP joint moves more
+    sharply than the compromise's prediction, and a model bent along the weakly told directions fitted it better."""
+    thumb = MarkerModel.from_yaml(MODELS / "thumb.yaml")
+    truth = perturbed_subject(thumb, np.random.default_rng([3, 0]), 0.0035, told_only=True)
+    data, _ = simulate(thumb, seconds=20.0, rate=480.0, noise=0.002, occlusion=0.1, seed=1, params=truth)
+    whole = calibrate(thumb, data.markers, frames="all", times=data.times)
+    told = [i for i in range(thumb.params.segments.start, len(truth)) if not whole.prior_decided[i]]
+    z = np.abs(whole.params - truth)[told] / whole.std[told]
+    assert z.max() <= 3.0, dict(zip(np.array(thumb.params.names)[told], z.round(1)))

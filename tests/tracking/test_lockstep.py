@@ -42,7 +42,19 @@ def test_lockstep_passes_are_the_filters_own_to_the_bit(path):
     assert len({float(v) for v in likelihood}) == 3  # the parameters matter
 
 
-def test_lockstep_refuses_inf_and_time_going_backwards():
+def test_lockstep_passes_each_with_its_own_jerk_densities_are_the_filters_own_to_the_bit():
+    model = MarkerModel.from_yaml(INDEX_FINGER)
+    times, held = held_recording(model, 240, seed=3)
+    psds = model.jerk_psd * np.array([[1.0, 1.0, 1.0, 1.0], [10.0, 1.0, 1.0, 0.1], [1.0, 0.3, 3.0, 1.0]])
+    predicted, likelihood = Lockstep(model, 3).run([model.p] * 3, times, held, psds)
+    for b, psd in enumerate(psds):
+        own = _run(model, times, held, False, gate_probability=1.0, jerk_psd=psd)
+        assert np.array_equal(predicted[b], own.predicted, equal_nan=True)
+        assert likelihood[b] == own.likelihood
+    assert len({float(v) for v in likelihood}) == 3  # the densities matter
+
+
+def test_lockstep_refuses_inf_time_going_backwards_and_more_filters_than_it_holds():
     model = MarkerModel.from_yaml(INDEX_FINGER)
     times, held = held_recording(model, 40, seed=2)
     bad = held.copy()
@@ -54,3 +66,5 @@ def test_lockstep_refuses_inf_and_time_going_backwards():
     backwards[30] = backwards[28]
     with pytest.raises(TrackingError, match="time goes backwards"):
         lockstep.run([model.p], backwards, held)
+    with pytest.raises(ValueError, match="2 parameter vectors for a lockstep of 1"):
+        lockstep.run([model.p, model.p], times, held)
