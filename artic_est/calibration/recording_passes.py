@@ -106,8 +106,9 @@ class _Passes:
 
     def __init__(self, model: MarkerModel, times: Array, markers: Array, workers: int, batch: int, options: dict) -> None:
         self.model = model.with_params(model.p)  # a private copy: set_params never reaches the caller
-        self.times, self.markers, self.options = times, markers, options
-        self.held_options = {**options, "gate_probability": 1.0}  # nothing gated
+        self.times, self.markers = times, markers
+        self.options = {**options, "limits": False}  # smooth in p: a joint held at a limit is a kink
+        self.held_options = {**self.options, "gate_probability": 1.0}  # nothing gated
         self.count = 0
         self.pool = None
         # Fork only from the main thread of a process allowed children: a daemonic process (a multiprocessing pool's,

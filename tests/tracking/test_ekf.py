@@ -225,6 +225,17 @@ def test_estimates_stay_inside_the_joint_limits(finger):
     assert np.all(track.q >= finger.lower - 1e-12) and np.all(track.q <= finger.upper + 1e-12)
 
 
+def test_a_filter_told_to_hold_no_limits_goes_where_the_markers_put_a_joint(finger):
+    """`limits=False` (the calibration's passes): markers of a DIP 0.2 rad past its upper limit give an estimate past it."""
+    q = np.array([0.0, 0.5, 0.8, finger.upper[3] + 0.2])
+    frame = finger.positions(q)
+    held, free = JerkEKF(finger), JerkEKF(finger, limits=False)
+    for k in range(50):
+        last_held, last_free = held.step(k / 480.0, frame), free.step(k / 480.0, frame)
+    assert last_held.q[3] <= finger.upper[3] + 1e-12
+    assert abs(last_free.q[3] - q[3]) < 0.01 and np.isinf(free._max_variance).all()
+
+
 def test_estimates_carry_a_copy_of_the_q_covariance(finger, recording):
     """Estimate.q_cov is the state's q block at its time (predicted between frames), a copy the filter never changes."""
     data, _ = recording
