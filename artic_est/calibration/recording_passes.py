@@ -101,8 +101,8 @@ class _Whitening:
 
 
 class _Passes:
-    """Filter passes over (the first frames of) one recording at parameters p; held passes at many p stepped together
-    (`Lockstep`), forked into `workers` processes for a batch."""
+    """Filter passes over (the first frames of) one recording at parameters p, no joint held at a limit; held passes at
+    many p stepped together (`Lockstep`), forked into `workers` processes for a batch."""
 
     def __init__(self, model: MarkerModel, times: Array, markers: Array, workers: int, batch: int, options: dict) -> None:
         self.model = model.with_params(model.p)  # a private copy: set_params never reaches the caller
