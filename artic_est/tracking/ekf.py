@@ -97,9 +97,6 @@ def joint_limits(model: MarkerModel) -> tuple[npt.NDArray[np.int64], npt.NDArray
     return table.q_index[rows], table.v_index[rows], table.lower[rows], table.upper[rows]
 
 
-_NO_LIMITS = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0))  # `joint_limits` of a filter told to hold none
-
-
 def max_variances(model: MarkerModel) -> Array:
     """Largest variance (nv,) the filter lets each q coordinate reach: (range / 2)² for a bounded joint,
     π² for a continuous joint (`JointTable.max_variance`) and a floating base's rotation, inf for an
@@ -138,10 +135,10 @@ class JerkEKF:
         jerk_psd: The motion model's spectral density per tangent coordinate (nv,) [rad²/s⁵ or
             m²/s⁵]; default the model's `noise.jerk_psd`.
         marker_std: Marker noise std (M,) [m]; default the model's `noise.marker_std`.
-        limits: Hold each joint inside its limits and cap its variance at what its range allows;
-            False: neither, so that the filter's likelihood is smooth in the model's parameters
-            (the whole-recording calibration's passes: a held joint's kink made their finite
-            differences depend on the step).
+        limit_margin: Each joint is held inside its limits widened by this [rad or m], its variance
+            capped at what its range allows; inf: neither. The whole-recording calibration's passes
+            widen them: a joint the noise pushes past a limit and the filter holds there is a kink
+            in the model's parameters, and their finite differences then depend on the step.
     """
 
     def __init__(
@@ -154,7 +151,7 @@ class JerkEKF:
         record: bool = False,
         jerk_psd: npt.ArrayLike | None = None,
         marker_std: npt.ArrayLike | None = None,
-        limits: bool = True,
+        limit_margin: float = 0.0,
     ) -> None:
         self.model = model
         self.nv = model.nv
@@ -179,9 +176,10 @@ class JerkEKF:
         self._dq = np.zeros(self.nv)
         self._q_std = np.full(self.nv, np.inf)
         self._frame_shape = (model.n_markers, 3)
-        self._limits = joint_limits(model) if limits else _NO_LIMITS
+        q_index, v_index, lower, upper = joint_limits(model)
+        self._limits = (q_index, v_index, lower - limit_margin, upper + limit_margin)
         self._euclidean = model.nq == model.nv
-        self._max_variance = max_variances(model) if limits else np.full(model.nv, np.inf)
+        self._max_variance = max_variances(model) if np.isfinite(limit_margin) else np.full(model.nv, np.inf)
         self._gated_since = np.full(model.n_markers, np.inf)
         self._last_update: float | None = None
         self._bad_frames = 0

@@ -225,15 +225,17 @@ def test_estimates_stay_inside_the_joint_limits(finger):
     assert np.all(track.q >= finger.lower - 1e-12) and np.all(track.q <= finger.upper + 1e-12)
 
 
-def test_a_filter_told_to_hold_no_limits_goes_where_the_markers_put_a_joint(finger):
-    """`limits=False` (the calibration's passes): markers of a DIP 0.2 rad past its upper limit give an estimate past it."""
-    q = np.array([0.0, 0.5, 0.8, finger.upper[3] + 0.2])
+def test_a_filter_with_a_limit_margin_holds_a_joint_that_much_past_its_limits(finger):
+    """`limit_margin` (the calibration's passes): markers of a DIP 0.3 rad past its upper limit, held at the limit, at the
+    limit + 0.1 rad, or (inf) where the markers put it."""
+    q = np.array([0.0, 0.5, 0.8, finger.upper[3] + 0.3])
     frame = finger.positions(q)
-    held, free = JerkEKF(finger), JerkEKF(finger, limits=False)
+    filters = [JerkEKF(finger), JerkEKF(finger, limit_margin=0.1), JerkEKF(finger, limit_margin=np.inf)]
     for k in range(50):
-        last_held, last_free = held.step(k / 480.0, frame), free.step(k / 480.0, frame)
-    assert last_held.q[3] <= finger.upper[3] + 1e-12
-    assert abs(last_free.q[3] - q[3]) < 0.01 and np.isinf(free._max_variance).all()
+        last = [f.step(k / 480.0, frame) for f in filters]
+    assert last[0].q[3] <= finger.upper[3] + 1e-12
+    assert abs(last[1].q[3] - (finger.upper[3] + 0.1)) < 1e-12
+    assert abs(last[2].q[3] - q[3]) < 0.01 and np.isinf(filters[2]._max_variance).all()
 
 
 def test_estimates_carry_a_copy_of_the_q_covariance(finger, recording):
