@@ -100,18 +100,14 @@ class _Whitening:
         return out
 
 
-FIT_LIMIT_MARGIN = 0.2  # [rad or m] how far past its limits a joint may go in a fit's passes
-
-
 class _Passes:
-    """Filter passes over (the first frames of) one recording at parameters p, no joint held at a limit; held passes at
-    many p stepped together (`Lockstep`), forked into `workers` processes for a batch."""
+    """Filter passes over (the first frames of) one recording at parameters p; held passes at many p stepped together
+    (`Lockstep`), forked into `workers` processes for a batch."""
 
     def __init__(self, model: MarkerModel, times: Array, markers: Array, workers: int, batch: int, options: dict) -> None:
         self.model = model.with_params(model.p)  # a private copy: set_params never reaches the caller
-        self.times, self.markers = times, markers
-        self.options = {"limit_margin": FIT_LIMIT_MARGIN, **options}  # smoother in p: a joint held at a limit is a kink
-        self.held_options = {**self.options, "gate_probability": 1.0}  # nothing gated
+        self.times, self.markers, self.options = times, markers, options
+        self.held_options = {**options, "gate_probability": 1.0}  # nothing gated
         self.count = 0
         self.pool = None
         # Fork only from the main thread of a process allowed children: a daemonic process (a multiprocessing pool's,

@@ -135,10 +135,6 @@ class JerkEKF:
         jerk_psd: The motion model's spectral density per tangent coordinate (nv,) [rad²/s⁵ or
             m²/s⁵]; default the model's `noise.jerk_psd`.
         marker_std: Marker noise std (M,) [m]; default the model's `noise.marker_std`.
-        limit_margin: Each joint is held inside its limits widened by this [rad or m], its variance
-            capped at what its range allows; inf: neither. The whole-recording calibration's passes
-            widen them: a joint the noise pushes past a limit and the filter holds there is a kink
-            in the model's parameters, and their finite differences then depend on the step.
     """
 
     def __init__(
@@ -151,7 +147,6 @@ class JerkEKF:
         record: bool = False,
         jerk_psd: npt.ArrayLike | None = None,
         marker_std: npt.ArrayLike | None = None,
-        limit_margin: float = 0.0,
     ) -> None:
         self.model = model
         self.nv = model.nv
@@ -176,10 +171,9 @@ class JerkEKF:
         self._dq = np.zeros(self.nv)
         self._q_std = np.full(self.nv, np.inf)
         self._frame_shape = (model.n_markers, 3)
-        q_index, v_index, lower, upper = joint_limits(model)
-        self._limits = (q_index, v_index, lower - limit_margin, upper + limit_margin)
+        self._limits = joint_limits(model)
         self._euclidean = model.nq == model.nv
-        self._max_variance = max_variances(model) if np.isfinite(limit_margin) else np.full(model.nv, np.inf)
+        self._max_variance = max_variances(model)
         self._gated_since = np.full(model.n_markers, np.inf)
         self._last_update: float | None = None
         self._bad_frames = 0

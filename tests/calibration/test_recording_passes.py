@@ -1,5 +1,5 @@
 """The whole-recording fit's filter passes (recording_passes.py): forked equals serial, a gated marker counted at the gate,
-the innovations' whitening against a frame-by-frame computation, smooth in p (no joint held at a limit)."""
+the innovations' whitening against a frame-by-frame computation."""
 
 from __future__ import annotations
 
@@ -12,10 +12,9 @@ import scipy.linalg
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
 from artic_est.calibration.recording import fit_recording
-from artic_est.calibration.recording_passes import FIT_LIMIT_MARGIN, _Passes, _run, _Whitening
+from artic_est.calibration.recording_passes import _run, _Whitening
 from artic_est.sources import simulate
 from artic_est.tracking.ekf import JerkEKF
-from artic_est.tracking.lockstep import Lockstep
 
 from conftest import INDEX_FINGER, assert_close
 from subjects import subject
@@ -89,29 +88,3 @@ def test_whitening_is_each_frames_innovation_over_the_cholesky_root_of_its_s(fin
     assert_close(whitening.residuals(other), np.concatenate(direct_other), atol=1e-12)
     assert_close([d @ d for d in direct], nis[frames], atol=1e-9)
     assert whitening.size == 3 * int(run.used.sum())
-
-
-def test_the_fits_passes_widen_the_joint_limits_so_their_differences_do_not_depend_on_the_step(finger):
-    """A DIP the noise pushes past its limit: held there, the filter's innovations have a kink in p, and their central
-    difference along the DIP length and the distal marker's height moved with the step (measured 8.53 / 9.70 / 8.50 at
-    10 µm / 0.1 mm / 1 mm: the fit's Jacobian then saw a spurious steep direction and stopped short, the DIP length 6 mm
-    off on one subject); with the fit's margin the differences agree (8.402 / 8.402 / 8.385 without limits)."""
-    data, _ = simulate(finger, seconds=6.0, rate=480.0, noise=0.003, occlusion=0.1, seed=4)
-    names = finger.params.names
-    v = np.zeros(len(finger.p))
-    v[names.index("dip_flex.length")], v[names.index("m7.z")] = 1e-3, -1e-3
-    assert _Passes(finger, data.times, data.markers, 1, 1, {}).options["limit_margin"] == FIT_LIMIT_MARGIN
-
-    def differences(margin: float) -> list[float]:
-        held = np.where(_run(finger, data.times, data.markers, True, limit_margin=margin).used[..., None], data.markers, np.nan)
-        base = _run(finger, data.times, held, True, gate_probability=1.0, limit_margin=margin)
-        whitening = _Whitening(base, held)
-        out = []
-        for h in (0.01, 0.1):
-            plus, minus = Lockstep(finger, 2).run([finger.p + h * v, finger.p - h * v], data.times, held, limit_margin=margin)[0]
-            out.append(float(np.linalg.norm(whitening.residuals(plus) - whitening.residuals(minus)) / (2 * h)))
-        return out
-
-    held_at_limits, free = differences(0.0), differences(FIT_LIMIT_MARGIN)
-    assert abs(held_at_limits[1] / held_at_limits[0] - 1.0) > 0.05  # the kink this test is about is in the recording
-    assert abs(free[1] / free[0] - 1.0) < 1e-3

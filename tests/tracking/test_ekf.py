@@ -225,19 +225,6 @@ def test_estimates_stay_inside_the_joint_limits(finger):
     assert np.all(track.q >= finger.lower - 1e-12) and np.all(track.q <= finger.upper + 1e-12)
 
 
-def test_a_filter_with_a_limit_margin_holds_a_joint_that_much_past_its_limits(finger):
-    """`limit_margin` (the calibration's passes): markers of a DIP 0.3 rad past its upper limit, held at the limit, at the
-    limit + 0.1 rad, or (inf) where the markers put it."""
-    q = np.array([0.0, 0.5, 0.8, finger.upper[3] + 0.3])
-    frame = finger.positions(q)
-    filters = [JerkEKF(finger), JerkEKF(finger, limit_margin=0.1), JerkEKF(finger, limit_margin=np.inf)]
-    for k in range(50):
-        last = [f.step(k / 480.0, frame) for f in filters]
-    assert last[0].q[3] <= finger.upper[3] + 1e-12
-    assert abs(last[1].q[3] - (finger.upper[3] + 0.1)) < 1e-12
-    assert abs(last[2].q[3] - q[3]) < 0.01 and np.isinf(filters[2]._max_variance).all()
-
-
 def test_estimates_carry_a_copy_of_the_q_covariance(finger, recording):
     """Estimate.q_cov is the state's q block at its time (predicted between frames), a copy the filter never changes."""
     data, _ = recording
