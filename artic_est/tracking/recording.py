@@ -184,6 +184,7 @@ def filter_recording(
     grid = None if output_hz is None else output_times(model, data.times, output_hz)
     rows: list[Estimate] = []
     g = 0
+    ekf.warm_up()  # the kernels' first load is not the filter's time per frame
     start = wallclock.perf_counter()
     for k, (t, frame) in enumerate(data):
         if grid is not None:

@@ -7,6 +7,7 @@ import numpy as np
 
 from artic_est.body.model import MarkerModel
 from artic_est.sources.sim import simulate
+from artic_est.tracking.ekf import JerkEKF
 from artic_est.tracking.recording import filter_recording, refines_by_default
 
 from conftest import assert_close
@@ -53,3 +54,23 @@ def test_a_joint_solve_calibration_is_refined_by_default_the_config_is_not(finge
     write_calibrated_yaml(tmp_path / "calib.yaml", result)
     assert refines_by_default(MarkerModel.from_yaml(tmp_path / "calib.yaml"))
     assert not refines_by_default(finger)
+
+
+def test_the_time_per_frame_starts_after_the_kernels_are_warmed_up(finger, recording, monkeypatch):
+    """`us_per_frame` is the filter's, not the first load of its compiled kernels (a first `track` on a calibrated model
+    reported 1,469 µs a frame where later runs gave 88): the filter is warmed up before the clock starts, its results the
+    same."""
+    data, _ = recording
+    events: list[str] = []
+    warm_up, step = JerkEKF.warm_up, JerkEKF.step
+    monkeypatch.setattr(JerkEKF, "warm_up", lambda self: (events.append("warm_up"), warm_up(self))[1])
+    monkeypatch.setattr(JerkEKF, "step", lambda self, t, frame: (events.append("step"), step(self, t, frame))[1])
+    import artic_est.tracking.recording as tracking_recording
+
+    clock = tracking_recording.wallclock.perf_counter
+    monkeypatch.setattr(tracking_recording.wallclock, "perf_counter", lambda: (events.append("clock"), clock())[1])
+    warmed, _ = filter_recording(finger, data.head(0.2))
+    assert events.index("warm_up") < events.index("clock") < events.index("step", events.index("clock"))
+    monkeypatch.setattr(JerkEKF, "warm_up", lambda self: None)
+    cold, _ = filter_recording(finger, data.head(0.2))
+    assert_close(warmed.q, cold.q, atol=0.0)
