@@ -328,10 +328,10 @@ def calibrate_recording(
     begin = model.with_params(told, marker_std=first.model.config.marker_std)  # the input's prior; the noise the residuals show
     data = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0]))
     head = data.head(TUNE_SECONDS)
-    _, scale = tune_jerk_psd(begin, head)  # one scale, then each coordinate's
-    passes = _Passes(begin, head.times, head.markers, min(2, os.cpu_count() or 1), 2 * begin.nv + 1, {"jerk_psd": begin.jerk_psd * scale})
+    common = begin.jerk_psd * tune_jerk_psd(begin, head)[1]  # one scale, then each coordinate's
+    passes = _Passes(begin, head.times, head.markers, min(2, os.cpu_count() or 1), 2 * begin.nv + 1, {"jerk_psd": common})
     try:
-        psd = tune_coordinates(passes, begin.p, begin.jerk_psd * scale, len(head))
+        psd = tune_coordinates(passes, begin.p, common, len(head))
     finally:
         passes.close()
     fit = fit_recording(begin, times, markers, first.information, progress=progress, jerk_psd=psd)

@@ -37,10 +37,12 @@ class Lockstep:
         (`JerkEKF.log_likelihood`)."""
         if len(ps) > len(self.models):
             raise ValueError(f"{len(ps)} parameter vectors for a lockstep of {len(self.models)} filters")
+        if psds is not None and len(psds) != len(ps):
+            raise ValueError(f"{len(psds)} rows of jerk densities for {len(ps)} parameter vectors")
         models = self.models[: len(ps)]
         for m, p in zip(models, ps):
             m.set_params(p)
-        own = [{} if psds is None else {"jerk_psd": psd} for psd in (psds if psds is not None else ps)]
+        own = [{}] * len(ps) if psds is None else [{"jerk_psd": psd} for psd in psds]
         filters = [JerkEKF(m, **{**options, **mine, "gate_probability": 1.0}) for m, mine in zip(models, own)]
         first, model = filters[0], models[0]
         b_count, nv, n_markers = len(ps), model.nv, model.n_markers

@@ -68,3 +68,5 @@ def test_lockstep_refuses_inf_time_going_backwards_and_more_filters_than_it_hold
         lockstep.run([model.p], backwards, held)
     with pytest.raises(ValueError, match="2 parameter vectors for a lockstep of 1"):
         lockstep.run([model.p, model.p], times, held)
+    with pytest.raises(ValueError, match="2 rows of jerk densities for 1 parameter vectors"):
+        lockstep.run([model.p], times, held, np.stack([model.jerk_psd] * 2))
