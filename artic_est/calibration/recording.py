@@ -69,23 +69,27 @@ class RecordingFit:
         log_likelihood: The filter's log-likelihood of the recording there, a gated marker as one at the gate [-].
         iterations: Gauss–Newton steps.
         passes: Filter passes over the recording (or part of it).
+        jerk_psd: The jerk spectral densities (nv,) the last stage ran with (`retune`'s), None if the options'.
     """
 
     params: Array
     log_likelihood: float
     iterations: int
     passes: int
+    jerk_psd: Array | None = None
 
 
-def stages(n: int) -> list[int]:
+def stages(n: int, retuned: bool = False) -> list[int]:
     """Frames of each Gauss–Newton stage over a recording of n frames.
 
     A quarter of it first when that is long enough (cheap, and it comes near), then the whole of it
     twice: the likelihood is flat along the weakly told directions (a lone distal marker's), and
     a Jacobian carried from far stops short there — the second takes the Jacobian, the gating and
-    the whitening anew where the first stopped.
+    the whitening anew where the first stopped. With the jerk densities `retuned` where the first
+    stage ends, two whole stages follow a first one (the whole recording if it has no quarter stage).
     """
-    return ([n // 4] if n // 4 >= MIN_STAGE_FRAMES else []) + [n, n]
+    first = [n // 4] if n // 4 >= MIN_STAGE_FRAMES else [n] if retuned else []
+    return first + [n, n]
 
 
 def fit_recording(
@@ -98,6 +102,7 @@ def fit_recording(
     workers: int | None = None,
     covariance: Array | None = None,
     restarts: int = 0,
+    retune=None,
     **options,
 ) -> RecordingFit:
     """Maximise the filter's log-likelihood of a recording plus the prior over the model's parameters.
@@ -127,6 +132,9 @@ def fit_recording(
             diag(prior std²).
         restarts: Most climbs after the first (`MAX_RESTARTS` from a far start, e.g. `refine_on_recording`'s;
             0 from a near one, a whole-recording calibration's 200-frame joint solve).
+        retune: Optional `retune(p)` -> the jerk spectral densities (nv,) tuned at the p where a climb's first stage
+            ended, which its two whole stages after that run with (`calibrate_recording`'s: densities tuned at a start
+            the joint solve's errors-in-variables bias bent keep the fit bent).
         **options: As `JerkEKF` (`jerk_psd` tuned to the recording, `marker_std`).
     """
     times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
@@ -135,7 +143,7 @@ def fit_recording(
     basis = directions / np.sqrt(1.0 + ratios)  # (P, r): each one posterior std of the start
     r = basis.shape[1]
     if r == 0:
-        return RecordingFit(model.p.copy(), float("nan"), 0, 0)
+        return RecordingFit(model.p.copy(), float("nan"), 0, 0, options.get("jerk_psd"))
     objective = _Objective(model, covariance)
     lower, upper = prm.lower, prm.upper
 
@@ -143,38 +151,38 @@ def fit_recording(
     try:
         p, steps, span = np.clip(model.p.copy(), lower, upper), 0, basis @ basis.T
         for _ in range(1 + restarts):
-            p, climbed, last_gain = _climb(passes, p, basis, objective, markers, iterations, progress)
+            p, climbed, last_gain = _climb(passes, p, basis, objective, markers, iterations, progress, retune)
             steps += climbed
             if last_gain < RESTART_GAIN:
                 break
             # still rising: climb again in the same directions, scaled by the recording's information where this climb ended
-            told, ratios = identified_directions(model, recording_information(model, p, times, markers, **options)[0], covariance=span)
+            information = recording_information(model, p, times, markers, **passes.options)[0]
+            told, ratios = identified_directions(model, information, covariance=span)
             basis = told / np.sqrt(1.0 + ratios)
         final = passes.run(p, len(times), keep_whitening=False)
     finally:
         passes.close()
-    return RecordingFit(p, final.likelihood, steps, passes.count)
+    return RecordingFit(p, final.likelihood, steps, passes.count, passes.options.get("jerk_psd"))
 
 
-PSD_SWEEPS = 3  # of `tune_coordinates`
-PSD_STEP = 0.5  # its first step in log10 of a coordinate's scale, halved each sweep
+PSD_STEPS = (0.5, 0.25, 0.125)  # `tune_coordinates`' sweeps: each one's step in log10 of a coordinate's scale
 PSD_RANGE = 2.0  # how far it goes from the start's scale, in log10
 
 
-def tune_coordinates(passes: _Passes, p: Array, psd: Array, frames: int) -> Array:
+def tune_coordinates(passes: _Passes, p: Array, psd: Array, frames: int, steps: tuple[float, ...] = PSD_STEPS) -> Array:
     """The jerk spectral density of each tangent coordinate (nv,) by maximum likelihood over the first `frames` frames at p.
 
     One scale for every coordinate (`tune_jerk_psd`) compromises between joints that move unlike
     one another, and the fit then bends the model along the directions the markers tell weakly
     to make the compromise's predictions fit (a thumb with a lone distal marker: the IP length
     6 mm off at 5σ, 36 nats above the truth; per coordinate, 0.5 mm). Each sweep steps every
-    coordinate's log-scale to the peak of a parabola through ±`PSD_STEP` (halved each sweep), the
+    coordinate's log-scale to the peak of a parabola through ± its step (`PSD_STEPS`), the
     2 nv + 1 held passes in lockstep, and keeps the step where the likelihood rises.
     """
     held = passes.run(p, frames).used.copy()
     nv = len(psd)
-    x, step = np.zeros(nv), PSD_STEP
-    for _ in range(PSD_SWEEPS):
+    x = np.zeros(nv)
+    for step in steps:
         trials = np.vstack([x, x + step * np.eye(nv), x - step * np.eye(nv)])
         _, likelihood = passes.held([p] * len(trials), frames, held, psd * 10.0 ** trials)
         base, up, down = likelihood[0], likelihood[1 : nv + 1], likelihood[nv + 1 :]
@@ -188,8 +196,22 @@ def tune_coordinates(passes: _Passes, p: Array, psd: Array, frames: int) -> Arra
                 x = trial
                 break
             move = 0.5 * move
-        step *= 0.5
     return psd * 10.0**x
+
+
+def tuned_densities(model: MarkerModel, p: Array, head, psd: Array | None = None, steps: tuple[float, ...] = PSD_STEPS) -> Array:
+    """The jerk spectral density of each tangent coordinate (nv,) of the model at p, tuned on the recording's `head`
+    (`MarkerData`) from psd (nv,) (default: the model's scaled by maximum likelihood, `tune_jerk_psd`) by `tune_coordinates`'
+    sweeps of `steps`."""
+    if psd is None:
+        from ..tracking.recording import tune_jerk_psd
+
+        psd = model.jerk_psd * tune_jerk_psd(model.with_params(p), head)[1]
+    passes = _Passes(model, head.times, head.markers, min(2, os.cpu_count() or 1), 2 * model.nv + 1, {"jerk_psd": psd})
+    try:
+        return tune_coordinates(passes, p, psd, len(head), steps)
+    finally:
+        passes.close()
 
 
 class _Objective:
@@ -209,9 +231,10 @@ class _Objective:
 
 
 def _climb(
-    passes: _Passes, p: Array, basis: Array, objective: _Objective, markers: Array, iterations: int, progress
+    passes: _Passes, p: Array, basis: Array, objective: _Objective, markers: Array, iterations: int, progress, retune=None
 ) -> tuple[Array, int, float]:
-    """`fit_recording`'s Gauss–Newton `stages` from p in the variables p + basis z (basis (P, r)).
+    """`fit_recording`'s Gauss–Newton `stages` from p in the variables p + basis z (basis (P, r)); given `retune`, the
+    stages after the first with the densities `retune(p)` gives where it ended.
 
     Returns:
         p at the end, the steps taken, and what the last stage gained in the objective [nats].
@@ -221,7 +244,10 @@ def _climb(
     r = basis.shape[1]
     unbasis = np.linalg.pinv(basis)
     steps, gain = 0, 0.0
-    for frames in stages(len(passes.times)):
+    sizes = stages(len(passes.times), retuned=retune is not None)
+    for stage, frames in enumerate(sizes):
+        if retune is not None and stage == 1:  # where the first stage ended
+            passes.set_psd(retune(p))
         held = passes.run(p, frames).used.copy()
         base = passes.run(p, frames, held)
         value = start_value = objective(p, base.likelihood)
@@ -305,7 +331,6 @@ def calibrate_recording(
 
     from ..errors import CalibrationError
     from ..sources.base import MarkerData
-    from ..tracking.recording import tune_jerk_psd
     from . import DEFAULT_MIN_RANGE_RAD, _base_prior_from_data, _check_markers, calibrate, calibrated_model
     from .identifiability import filter_covariance, told_part
 
@@ -326,18 +351,13 @@ def calibrate_recording(
     told = model.p + told_part(model, first.params - model.p, information=first.information)
     told = np.clip(told, model.params.lower, model.params.upper)
     begin = model.with_params(told, marker_std=first.model.config.marker_std)  # the input's prior; the noise the residuals show
-    data = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0]))
-    head = data.head(TUNE_SECONDS)
-    common = begin.jerk_psd * tune_jerk_psd(begin, head)[1]  # one scale, then each coordinate's
-    passes = _Passes(begin, head.times, head.markers, min(2, os.cpu_count() or 1), 2 * begin.nv + 1, {"jerk_psd": common})
-    try:
-        psd = tune_coordinates(passes, begin.p, common, len(head))
-    finally:
-        passes.close()
-    fit = fit_recording(begin, times, markers, first.information, progress=progress, jerk_psd=psd)
+    head = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0])).head(TUNE_SECONDS)
+    start_psd = tuned_densities(begin, begin.p, head)
+    fit = fit_recording(begin, times, markers, first.information, progress=progress, jerk_psd=start_psd,
+                        retune=lambda p: tuned_densities(begin, p, head, start_psd, PSD_STEPS[1:]))  # from near: the finer sweeps
     # the posterior: the recording's information at the estimate, the prior of the input model
     work = begin.with_params(fit.params)
-    information, frames_used = recording_information(work, fit.params, times, markers, jerk_psd=psd)
+    information, frames_used = recording_information(work, fit.params, times, markers, jerk_psd=fit.jerk_psd)
     prm = begin.params
     free = np.flatnonzero(prm.std > 0)
     covariance = np.zeros_like(information)

@@ -115,10 +115,13 @@ class _Passes:
         forkable = threading.current_thread() is threading.main_thread() and not multiprocessing.current_process().daemon
         self.workers = workers if workers > 1 and forkable and "fork" in multiprocessing.get_all_start_methods() else 1
         self.lockstep = Lockstep(model, -(-batch // self.workers))  # the largest share of a batch
-        if self.workers > 1:
-            global _FORKED
-            _FORKED = self  # what the forked workers inherit
+        if self.workers > 1:  # its workers fork at its first batch, each a copy of this object as it was then
             self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("fork"))
+
+    def set_psd(self, psd: Array) -> None:
+        """Run every later pass with the jerk spectral densities psd (nv,) (the forked workers get them with each batch)."""
+        self.options = {**self.options, "jerk_psd": psd}
+        self.held_options = {**self.held_options, "jerk_psd": psd}
 
     def run(self, p: Array, frames: int, held: npt.NDArray[np.bool_] | None = None, keep_whitening: bool = True) -> _InnovationEKF:
         """The filter over the first `frames` frames at p; `held` (frames, M): only those markers, none gated (smooth in p)."""
@@ -133,10 +136,14 @@ class _Passes:
         """The predicted markers (frames, M, 3) and the log-likelihood of the held-marker pass at each p (B,), each with its
         jerk spectral densities psds (B, nv) (default the options'), in parallel where forked."""
         self.count += len(ps)
+        if psds is None and "jerk_psd" in self.options:  # explicit: a worker holds the options it forked with
+            psds = np.tile(self.options["jerk_psd"], (len(ps), 1))
         shares = [list(share) for share in np.array_split(np.arange(len(ps)), min(self.workers, len(ps)))]
         if self.pool is None or len(shares) == 1:
             out = [self._held(ps, frames, held, psds)]
         else:
+            global _FORKED
+            _FORKED = self  # what the workers inherit if this batch forks them
             batches = [[ps[i] for i in share] for share in shares]
             mine = [None if psds is None else psds[share] for share in shares]
             out = list(self.pool.map(_forked_held, batches, [frames] * len(shares), [held] * len(shares), mine))

@@ -1,5 +1,6 @@
-"""The whole-recording fit's filter passes (recording_passes.py): forked equals serial, a gated marker counted at the gate,
-the innovations' whitening against a frame-by-frame computation."""
+"""The whole-recording fit's filter passes (recording_passes.py): forked equals serial, new densities reach forked workers,
+a re-tune where the first whole stage ends, a gated marker counted at the gate, the innovations' whitening against a
+frame-by-frame computation."""
 
 from __future__ import annotations
 
@@ -11,8 +12,8 @@ import scipy.linalg
 
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate
-from artic_est.calibration.recording import fit_recording
-from artic_est.calibration.recording_passes import _run, _Whitening
+from artic_est.calibration.recording import fit_recording, stages
+from artic_est.calibration.recording_passes import _Passes, _run, _Whitening
 from artic_est.sources import simulate
 from artic_est.tracking.ekf import JerkEKF
 
@@ -38,6 +39,53 @@ def test_the_fit_forked_over_two_processes_equals_the_serial_one(finger):
     for t, frame in data:
         before.step(t, frame)
     assert forked.log_likelihood > before.log_likelihood  # the fit raised the likelihood
+
+
+def test_densities_set_after_the_workers_forked_reach_them(finger):
+    """`_Passes.set_psd` after a forked batch: the workers (copies of the passes as they forked) run the new densities, the
+    same to the bit as passes built with them and run serially; a lone pass too."""
+    data, _ = simulate(finger, seconds=1.0, rate=480.0, noise=0.003, occlusion=0.1, seed=5)
+    old, new = np.full(finger.nv, 3e3), np.array([1e2, 3e3, 1e4, 3e4])
+    ps = [finger.p + d for d in np.random.default_rng(6).normal(0.0, 5e-4, (4, len(finger.p)))]
+    forked = _Passes(finger, data.times, data.markers, 2, len(ps), {"jerk_psd": old})
+    fresh = _Passes(finger, data.times, data.markers, 1, len(ps), {"jerk_psd": new})
+    try:
+        held = forked.run(finger.p, len(data)).used.copy()
+        before = forked.held(ps, len(data), held)[1]
+        forked.set_psd(new)
+        after, expected = forked.held(ps, len(data), held), fresh.held(ps, len(data), held)
+        assert forked.pool is not None and not np.allclose(before, after[1])
+        assert_close(after[1], expected[1], atol=0.0)
+        np.testing.assert_array_equal(np.stack(after[0]), np.stack(expected[0]))  # NaN where a filter did not update
+        assert forked.run(finger.p, len(data)).likelihood == fresh.run(finger.p, len(data)).likelihood
+    finally:
+        forked.close()
+        fresh.close()
+
+
+def test_the_densities_are_retuned_where_the_first_whole_stage_ends(finger):
+    """`fit_recording(retune=...)`: called once, at the p the first whole stage reached, and its densities are the fit's
+    from then on (the likelihood it reports is the pass with them); a first whole stage before the two where a recording
+    has no quarter stage."""
+    truth = subject(finger)
+    data, _ = simulate(finger, seconds=2.0, rate=480.0, noise=0.003, occlusion=0.1, seed=4, params=truth)
+    start = calibrate(finger, data.markers, frames=100)
+    begin = finger.with_params(start.params)
+    psd, retuned, calls = np.full(finger.nv, 3e3), np.array([2e3, 6e3, 1.5e4, 4e4]), []
+
+    def retune(p):
+        calls.append(p.copy())
+        return retuned
+
+    fit = fit_recording(begin, data.times, data.markers, start.information, workers=1, jerk_psd=psd, retune=retune)
+    plain = fit_recording(begin, data.times, data.markers, start.information, workers=1, jerk_psd=psd)
+    assert stages(len(data), retuned=True) == [len(data)] * 3 and stages(len(data)) == [len(data)] * 2
+    assert stages(10_000, retuned=True) == stages(10_000) == [2_500, 10_000, 10_000]
+    assert len(calls) == 1 and not np.allclose(calls[0], begin.p)  # after the first stage moved p
+    assert fit.jerk_psd is retuned and plain.jerk_psd is psd
+    at = begin.with_params(fit.params)
+    assert fit.log_likelihood == _run(at, data.times, data.markers, False, jerk_psd=retuned).likelihood
+    assert fit.log_likelihood != _run(at, data.times, data.markers, False, jerk_psd=psd).likelihood
 
 
 def test_the_fits_likelihood_counts_a_gated_marker_as_one_at_the_gate(finger):
