@@ -16,10 +16,13 @@ predicted from the others. Here:
   (where the zero pose puts a lone marker: the joint MAP drifts there, `identifiability.told_part`
   undoes it); the jerk model is tuned there by maximum likelihood, one scale and then each
   coordinate's (`tune_coordinates`: the motion model is the fit's referee, and a compromise between
-  joints that move unlike one another biases it along the weakly told directions);
+  joints that move unlike one another biases it along the weakly told directions), and each
+  coordinate's again where the first whole stage ends (densities tuned at the joint solve's
+  errors-in-variables bias keep the fit there: fitted from the truth with them, the index finger's
+  DIP length came +1.6 ± 0.4 mm long over 30 recordings of 2,000 frames, −0.1 ± 0.4 with the truth's);
 - variables: the identifiable directions only, scaled by the subset's posterior std;
-- Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of the recording, then
-  all of it twice), each with the markers the filter uses at its start held (a pass with nothing
+- Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of a recording of 8,000
+  frames or more, then all of it three times), each with the markers the filter uses at its start held (a pass with nothing
   gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
   changes it continuously) and the Jacobian by forward differences (one filter pass per direction, the passes
   stepped together (`Lockstep`) and forked over up to two processes), Broyden-updated between; a step is
@@ -27,10 +30,10 @@ predicted from the others. Here:
   where it ended while the last stage still gained). The posterior is the recording's per-frame information at the filtered
   poses with the prior.
 
-Cost: about 2 · (2 + directions) + 1/4 · directions + 30 filter passes, linear in frames, all but ~7 of them
+Cost: about 3 · (2 + directions) + 1/4 · directions + 40 filter passes, linear in frames, all but ~7 of them
 held passes in lockstep at 1/4 (a batch) to 1/2 (alone) of a filter pass's time (the index finger: 27
-directions, 10,000 frames in 12-15 s of CPU, 13 s on 2 cores), and the densities' 3 · (2 nv + 2) held passes
-over the first 20 s (1-2 s on a finger, ~57 s on the 26-coordinate hand plugin).
+directions, 10,000 frames in ~13 s on 2 cores), and the densities' 3 · (2 nv + 2) held passes over the first
+20 s, then 2 · (2 nv + 2) again (1-2 s on a finger; ~57 s on the 26-coordinate hand plugin, then two thirds of that).
 """
 
 from __future__ import annotations
@@ -85,11 +88,10 @@ def stages(n: int, retuned: bool = False) -> list[int]:
     A quarter of it first when that is long enough (cheap, and it comes near), then the whole of it
     twice: the likelihood is flat along the weakly told directions (a lone distal marker's), and
     a Jacobian carried from far stops short there — the second takes the Jacobian, the gating and
-    the whitening anew where the first stopped. With the jerk densities `retuned` where the first
-    stage ends, two whole stages follow a first one (the whole recording if it has no quarter stage).
+    the whitening anew where the first stopped. With the jerk densities `retuned` where the first whole
+    stage ends, two more follow it.
     """
-    first = [n // 4] if n // 4 >= MIN_STAGE_FRAMES else [n] if retuned else []
-    return first + [n, n]
+    return ([n // 4] if n // 4 >= MIN_STAGE_FRAMES else []) + [n, n] + ([n] if retuned else [])
 
 
 def fit_recording(
@@ -132,8 +134,8 @@ def fit_recording(
             diag(prior std²).
         restarts: Most climbs after the first (`MAX_RESTARTS` from a far start, e.g. `refine_on_recording`'s;
             0 from a near one, a whole-recording calibration's 200-frame joint solve).
-        retune: Optional `retune(p)` -> the jerk spectral densities (nv,) tuned at the p where a climb's first stage
-            ended, which its two whole stages after that run with (`calibrate_recording`'s: densities tuned at a start
+        retune: Optional `retune(p)` -> the jerk spectral densities (nv,) tuned at the p where a climb's first whole
+            stage ended, which its two stages after that run with (`calibrate_recording`'s: densities tuned at a start
             the joint solve's errors-in-variables bias bent keep the fit bent).
         **options: As `JerkEKF` (`jerk_psd` tuned to the recording, `marker_std`).
     """
@@ -234,7 +236,7 @@ def _climb(
     passes: _Passes, p: Array, basis: Array, objective: _Objective, markers: Array, iterations: int, progress, retune=None
 ) -> tuple[Array, int, float]:
     """`fit_recording`'s Gauss–Newton `stages` from p in the variables p + basis z (basis (P, r)); given `retune`, the
-    stages after the first with the densities `retune(p)` gives where it ended.
+    stages after the first whole one with the densities `retune(p)` gives where it ended.
 
     Returns:
         p at the end, the steps taken, and what the last stage gained in the objective [nats].
@@ -246,7 +248,7 @@ def _climb(
     steps, gain = 0, 0.0
     sizes = stages(len(passes.times), retuned=retune is not None)
     for stage, frames in enumerate(sizes):
-        if retune is not None and stage == 1:  # where the first stage ended
+        if retune is not None and stage == len(sizes) - 2:  # where the first whole stage ended
             passes.set_psd(retune(p))
         held = passes.run(p, frames).used.copy()
         base = passes.run(p, frames, held)

@@ -65,8 +65,7 @@ def test_densities_set_after_the_workers_forked_reach_them(finger):
 
 def test_the_densities_are_retuned_where_the_first_whole_stage_ends(finger):
     """`fit_recording(retune=...)`: called once, at the p the first whole stage reached, and its densities are the fit's
-    from then on (the likelihood it reports is the pass with them); a first whole stage before the two where a recording
-    has no quarter stage."""
+    from then on (the likelihood it reports is the pass with them), which adds a whole stage."""
     truth = subject(finger)
     data, _ = simulate(finger, seconds=2.0, rate=480.0, noise=0.003, occlusion=0.1, seed=4, params=truth)
     start = calibrate(finger, data.markers, frames=100)
@@ -80,7 +79,7 @@ def test_the_densities_are_retuned_where_the_first_whole_stage_ends(finger):
     fit = fit_recording(begin, data.times, data.markers, start.information, workers=1, jerk_psd=psd, retune=retune)
     plain = fit_recording(begin, data.times, data.markers, start.information, workers=1, jerk_psd=psd)
     assert stages(len(data), retuned=True) == [len(data)] * 3 and stages(len(data)) == [len(data)] * 2
-    assert stages(10_000, retuned=True) == stages(10_000) == [2_500, 10_000, 10_000]
+    assert stages(10_000, retuned=True) == stages(10_000) + [10_000] == [2_500] + [10_000] * 3
     assert len(calls) == 1 and not np.allclose(calls[0], begin.p)  # after the first stage moved p
     assert fit.jerk_psd is retuned and plain.jerk_psd is psd
     at = begin.with_params(fit.params)
