@@ -107,9 +107,14 @@ QUICK = {"bodies": ["finger"], "frames": ["20", "200"], "conditions": ["nominal"
 DEFAULTS = {"bodies": ["finger", "hand", "thirdparty"], "frames": ["20", "200", "all"], "conditions": list(CONDITIONS)}
 
 
+def is_config(name: str) -> bool:
+    """Whether a `--bodies` entry is a config YAML's path (not a named body)."""
+    return name.endswith((".yaml", ".yml"))
+
+
 def load_body(name: str) -> tuple[MarkerModel, float, str]:
     """(model, marker noise std [m], description) of a body: a named one, or a config YAML's path (2 mm noise)."""
-    if name.endswith((".yaml", ".yml")):
+    if is_config(name):
         return MarkerModel.from_yaml(name), 0.002, f"{name} (a config of yours)"
     if name == "finger":
         return MarkerModel.from_plugin("index_finger"), 0.003, "index finger plugin"
@@ -307,7 +312,7 @@ def main() -> None:
     CONSIDER = False if args.no_consider else None
     preset = QUICK if args.quick else DEFAULTS
     bodies = args.bodies or preset["bodies"]
-    unknown = [b for b in bodies if b not in ("finger", "hand", "thirdparty") and not b.endswith((".yaml", ".yml"))]
+    unknown = [b for b in bodies if b not in DEFAULTS["bodies"] and not is_config(b)]
     if unknown:
         raise SystemExit(f"--bodies: {unknown[0]!r} is none of finger, hand, thirdparty, nor a config's .yaml path")
     frames = parse_frames(args.frames or preset["frames"])

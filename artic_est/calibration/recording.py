@@ -33,7 +33,7 @@ predicted from the others. Here:
 Cost: about 3 · (2 + directions) + 1/4 · directions + 40 filter passes, linear in frames, all but ~7 of them
 held passes in lockstep at 1/4 (a batch) to 1/2 (alone) of a filter pass's time (the index finger: 27
 directions, 10,000 frames in 13-15 s on 2 cores), and the densities' 3 · (2 nv + 2) held passes over the first
-20 s, then 2 · (2 nv + 2) again (1-2 s on a finger; ~57 s on the 26-coordinate hand plugin, then two thirds of that).
+20 s, then 2 · (2 nv + 2) again (1-2 s on a finger; ~57 s at the start on the 26-coordinate hand plugin).
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ from .identifiability import frame_information, identified_directions, prior_roo
 from .recording_passes import _Passes, _Whitening
 
 if TYPE_CHECKING:
+    from ..sources.base import MarkerData
     from . import CalibrationResult
 
 Array = npt.NDArray[np.float64]
@@ -201,9 +202,11 @@ def tune_coordinates(passes: _Passes, p: Array, psd: Array, frames: int, steps: 
     return psd * 10.0**x
 
 
-def tuned_densities(model: MarkerModel, p: Array, head, psd: Array | None = None, steps: tuple[float, ...] = PSD_STEPS) -> Array:
+def tuned_densities(
+    model: MarkerModel, p: Array, head: MarkerData, psd: Array | None = None, steps: tuple[float, ...] = PSD_STEPS
+) -> Array:
     """The jerk spectral density of each tangent coordinate (nv,) of the model at p, tuned on the recording's `head`
-    (`MarkerData`) from psd (nv,) (default: the model's scaled by maximum likelihood, `tune_jerk_psd`) by `tune_coordinates`'
+    from psd (nv,) (default: the model's scaled by maximum likelihood, `tune_jerk_psd`) by `tune_coordinates`'
     sweeps of `steps`."""
     if psd is None:
         from ..tracking.recording import tune_jerk_psd

@@ -107,7 +107,6 @@ class _Passes:
     def __init__(self, model: MarkerModel, times: Array, markers: Array, workers: int, batch: int, options: dict) -> None:
         self.model = model.with_params(model.p)  # a private copy: set_params never reaches the caller
         self.times, self.markers, self.options = times, markers, options
-        self.held_options = {**options, "gate_probability": 1.0}  # nothing gated
         self.count = 0
         self.pool = None
         # Fork only from the main thread of a process allowed children: a daemonic process (a multiprocessing pool's,
@@ -121,13 +120,15 @@ class _Passes:
     def set_psd(self, psd: Array) -> None:
         """Run every later pass with the jerk spectral densities psd (nv,) (the forked workers get them with each batch)."""
         self.options = {**self.options, "jerk_psd": psd}
-        self.held_options = {**self.held_options, "jerk_psd": psd}
 
     def run(self, p: Array, frames: int, held: npt.NDArray[np.bool_] | None = None, keep_whitening: bool = True) -> _InnovationEKF:
         """The filter over the first `frames` frames at p; `held` (frames, M): only those markers, none gated (smooth in p)."""
         self.count += 1
         self.model.set_params(p)
-        chosen, options = (self.markers[:frames], self.options) if held is None else (self._chosen(frames, held), self.held_options)
+        if held is None:
+            chosen, options = self.markers[:frames], self.options
+        else:
+            chosen, options = self._chosen(frames, held), {**self.options, "gate_probability": 1.0}  # nothing gated
         return _run(self.model, self.times[:frames], chosen, keep_whitening, **options)
 
     def held(
