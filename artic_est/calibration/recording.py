@@ -22,8 +22,9 @@ predicted from the others. Here:
   DIP length came +1.6 ± 0.4 mm long over 30 recordings of 2,000 frames, −0.1 ± 0.4 with the truth's);
 - variables: the identifiable directions only, scaled by the subset's posterior std;
 - Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of a recording of 8,000
-  frames or more, then all of it three times), each with the markers the filter uses at its start held (a pass with nothing
-  gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
+  frames or more, then all of it three times: after the first whole stage in a basis scaled by the whole
+  recording's information, and up to `EXTRA_STAGES` more while they gain), each with the markers the filter uses at
+  its start held (a pass with nothing gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
   changes it continuously) and the Jacobian by forward differences (one filter pass per direction, the passes
   stepped together (`Lockstep`) and forked over up to two processes), Broyden-updated between; a step is
   halved until the likelihood rises (from a far start, `refine`'s: climbed again from a basis scaled
@@ -62,6 +63,8 @@ STEP_TOLERANCE = 0.05  # a step below this many posterior stds in every directio
 DIFFERENCE_STEP = 0.2  # forward-difference step, in the start's posterior stds
 MAX_RESTARTS = 3  # climbs after the first from a far start, each from a basis taken anew where the last one ended
 RESTART_GAIN = 1.0  # a climb whose last stage gained this much [nats] was still rising: climb again
+EXTRA_STAGES = 4  # after the re-tune's `stages`, most whole stages more while the last one gained STAGE_GAIN [nats]
+STAGE_GAIN = 1.0
 
 
 @dataclass(frozen=True)
@@ -153,15 +156,13 @@ def fit_recording(
     passes = _Passes(model, times, markers, min(2, os.cpu_count() or 1) if workers is None else workers, r, options)
     try:
         p, steps, span = np.clip(model.p.copy(), lower, upper), 0, basis @ basis.T
-        for _ in range(1 + restarts):
+        for climb in range(1 + restarts):
+            if climb:  # the last climb was still rising: climb again, scaled where it ended
+                basis = _recording_basis(passes, p, span)
             p, climbed, last_gain = _climb(passes, p, basis, objective, markers, iterations, progress, retune)
             steps += climbed
             if last_gain < RESTART_GAIN:
                 break
-            # still rising: climb again in the same directions, scaled by the recording's information where this climb ended
-            information = recording_information(model, p, times, markers, **passes.options)[0]
-            told, ratios = identified_directions(model, information, covariance=span)
-            basis = told / np.sqrt(1.0 + ratios)
         final = passes.run(p, len(times), keep_whitening=False)
     finally:
         passes.close()
@@ -235,24 +236,40 @@ class _Objective:
         return basis.T @ self.information @ basis, basis.T @ (self.information @ (p - self.values))
 
 
+def _recording_basis(passes: _Passes, p: Array, span: Array) -> Array:
+    """The variables' basis (P, r) within span (P, P) (a basis' b b'), each direction one posterior std of the whole
+    recording's information at p (`recording_information`, with the passes' densities)."""
+    information = recording_information(passes.model, p, passes.times, passes.markers, **passes.options)[0]
+    told, ratios = identified_directions(passes.model, information, covariance=span)
+    return told / np.sqrt(1.0 + ratios)
+
+
 def _climb(
     passes: _Passes, p: Array, basis: Array, objective: _Objective, markers: Array, iterations: int, progress, retune=None
 ) -> tuple[Array, int, float]:
     """`fit_recording`'s Gauss–Newton `stages` from p in the variables p + basis z (basis (P, r)); given `retune`, the
-    stages after the first whole one with the densities `retune(p)` gives where it ended.
+    stages after the first whole one with the densities `retune(p)` gives where it ended, in a basis scaled by the
+    whole recording's information there (`_recording_basis`: one of the start's stds is many of the recording's, and
+    a forward difference that coarse stopped the hand plugin's fit 1,150 nats below the truth), and up to
+    `EXTRA_STAGES` whole stages more while the last one gained `STAGE_GAIN` (the finer basis keeps gaining where the
+    coarse one had stopped: on 3 finger subjects the DIP went from 1.23x to 1.03x the true model's RMSE).
 
     Returns:
         p at the end, the steps taken, and what the last stage gained in the objective [nats].
     """
     prm = passes.model.params
     lower, upper = prm.lower, prm.upper
-    r = basis.shape[1]
-    unbasis = np.linalg.pinv(basis)
     steps, gain = 0, 0.0
     sizes = stages(len(passes.times), retuned=retune is not None)
-    for stage, frames in enumerate(sizes):
+    for stage in range(len(sizes) + (EXTRA_STAGES if retune is not None else 0)):  # a refine climbs again as a whole instead
+        if stage >= len(sizes) and gain < STAGE_GAIN:
+            break
+        frames = sizes[min(stage, len(sizes) - 1)]
         if retune is not None and stage == len(sizes) - 2:  # where the first whole stage ended
             passes.set_psd(retune(p))
+            basis = _recording_basis(passes, p, basis @ basis.T)
+        r = basis.shape[1]
+        unbasis = np.linalg.pinv(basis)
         held = passes.run(p, frames).used.copy()
         base = passes.run(p, frames, held)
         value = start_value = objective(p, base.likelihood)

@@ -1,6 +1,6 @@
 """The whole-recording fit's filter passes (recording_passes.py): forked equals serial, new densities reach forked workers,
-a re-tune where the first whole stage ends, a gated marker counted at the gate, the innovations' whitening against a
-frame-by-frame computation."""
+a re-tune and a re-scaled basis where the first whole stage ends, whole stages while they gain, a gated marker counted
+at the gate, the innovations' whitening against a frame-by-frame computation."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ import pytest
 import scipy.linalg
 
 from artic_est.body.model import MarkerModel
-from artic_est.calibration import calibrate
-from artic_est.calibration.recording import fit_recording, stages
+from artic_est.calibration import calibrate, recording
+from artic_est.calibration.identifiability import identified_directions
+from artic_est.calibration.recording import _recording_basis, fit_recording, recording_information, stages
 from artic_est.calibration.recording_passes import _Passes, _run, _Whitening
 from artic_est.sources import simulate
 from artic_est.tracking.ekf import JerkEKF
@@ -85,6 +86,56 @@ def test_the_densities_are_retuned_where_the_first_whole_stage_ends(finger):
     at = begin.with_params(fit.params)
     assert fit.log_likelihood == _run(at, data.times, data.markers, False, jerk_psd=retuned).likelihood
     assert fit.log_likelihood != _run(at, data.times, data.markers, False, jerk_psd=psd).likelihood
+
+
+def test_after_the_retune_the_fit_steps_in_the_recordings_posterior_stds(finger, monkeypatch):
+    """Where the first whole stage ends, the basis is re-scaled (`_recording_basis`): within the start's directions, each
+    one posterior std of the whole recording's information with the start's as the prior (finer than the start's)."""
+    truth = subject(finger)
+    data, _ = simulate(finger, seconds=2.0, rate=480.0, noise=0.003, occlusion=0.1, seed=4, params=truth)
+    start = calibrate(finger, data.markers, frames=100)
+    begin = finger.with_params(start.params)
+    directions, ratios = identified_directions(begin, start.information)
+    before = directions / np.sqrt(1.0 + ratios)
+    span = before @ before.T
+    passes = _Passes(begin, data.times, data.markers, 1, 1, {})
+    try:
+        basis = _recording_basis(passes, begin.p, span)
+    finally:
+        passes.close()
+    information = recording_information(begin, begin.p, data.times, data.markers)[0]
+    assert 0 < basis.shape[1] <= before.shape[1]
+    assert_close(span @ np.linalg.pinv(span) @ basis, basis, atol=1e-12)  # within the start's directions
+    assert_close(basis.T @ (information + np.linalg.pinv(span)) @ basis, np.eye(basis.shape[1]), atol=1e-8)
+    assert np.linalg.eigvalsh(span - basis @ basis.T).min() > -1e-15  # the posterior within the start's: narrower
+    assert np.sum(basis**2) < 0.5 * np.sum(before**2)  # 960 frames tell more than the start's 100
+
+    calls = []
+    monkeypatch.setattr(recording, "_recording_basis", lambda *a: calls.append(a[1].copy()) or _recording_basis(*a))
+    retuned = []
+    fit_recording(begin, data.times, data.markers, start.information, workers=1,
+                  retune=lambda p: retuned.append(p.copy()) or np.full(finger.nv, 3e3))
+    assert len(calls) == 1 and np.array_equal(calls[0], retuned[0])  # re-scaled once, where the densities were re-tuned
+    fit_recording(begin, data.times, data.markers, start.information, workers=1)
+    assert len(calls) == 1  # without a re-tune (a refine's climb) the start's basis stays
+
+
+@pytest.mark.parametrize("stage_gain, extra", [(-np.inf, recording.EXTRA_STAGES), (np.inf, 0)])
+def test_whole_stages_follow_while_the_last_one_still_gains(finger, monkeypatch, stage_gain, extra):
+    """After the re-tune's `stages`, up to EXTRA_STAGES more whole stages while the last one gained STAGE_GAIN (here:
+    always, never); a fit without a re-tune (a refine's climb) runs its stages only."""
+    truth = subject(finger)
+    data, _ = simulate(finger, seconds=2.0, rate=480.0, noise=0.003, occlusion=0.1, seed=4, params=truth)
+    start = calibrate(finger, data.markers, frames=100)
+    monkeypatch.setattr(recording, "STAGE_GAIN", stage_gain)
+    seen, plain = [], []
+    begin = finger.with_params(start.params)
+    fit_recording(begin, data.times, data.markers, start.information, workers=1,
+                  progress=lambda what, done, total: seen.append(what), retune=lambda p: np.full(finger.nv, 3e3))
+    fit_recording(begin, data.times, data.markers, start.information, workers=1, progress=lambda *a: plain.append(a[0]))
+    assert recording.EXTRA_STAGES >= 1
+    assert seen.count("refining on the recording") == len(stages(len(data), retuned=True)) + extra
+    assert plain.count("refining on the recording") == len(stages(len(data)))  # a refine's climb: its stages only
 
 
 def test_the_fits_likelihood_counts_a_gated_marker_as_one_at_the_gate(finger):
