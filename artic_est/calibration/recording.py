@@ -244,6 +244,18 @@ def _recording_basis(passes: _Passes, p: Array, span: Array) -> Array:
     return told / np.sqrt(1.0 + ratios)
 
 
+def likelihood_gradient(differences: Array, jacobian: Array, step: float = DIFFERENCE_STEP) -> Array:
+    """The log-likelihood's gradient (r,) in the variables z from its forward differences (r,) [nats] of `step` along
+    each and the whitened innovations' Jacobian (n_e, r): each difference less its Gauss–Newton curvature term,
+    -step²/2 |J_j|².
+
+    The whitened innovations' gradient -J'e holds S (the innovations' covariance) at the stage's start; the
+    likelihood also changes through S. Gauss–Newton on -J'e alone stops where J'e = 0, not at the likelihood's
+    maximum: on the hand plugin each whole stage gained less than the last (153, 107, 82, 64, 54 nats).
+    """
+    return differences / step + 0.5 * step * np.sum(jacobian**2, axis=0)
+
+
 def _climb(
     passes: _Passes, p: Array, basis: Array, objective: _Objective, markers: Array, iterations: int, progress, retune=None
 ) -> tuple[Array, int, float]:
@@ -277,12 +289,16 @@ def _climb(
         e = whitening.residuals(base.predicted)
         if progress is not None:
             progress("refining on the recording", 0, r)
-        moved, _ = passes.held([np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper) for j in range(r)], frames, held)
+        moved, moved_likelihood = passes.held(
+            [np.clip(p + DIFFERENCE_STEP * basis[:, j], lower, upper) for j in range(r)], frames, held
+        )
         jacobian = np.stack([(whitening.residuals(m) - e) / DIFFERENCE_STEP for m in moved], axis=1)
+        # the likelihood's gradient beyond -J'e, from S's change with p (held fixed in the whitening), kept through the stage
+        beyond = likelihood_gradient(moved_likelihood - base.likelihood, jacobian) + jacobian.T @ e
         prior_z, prior_gradient = objective.prior_in(basis, p)
         for _ in range(iterations):
             metric = jacobian.T @ jacobian + prior_z
-            step = -np.linalg.solve(metric, jacobian.T @ e + prior_gradient)  # of 1/2 |e|² + the prior's
+            step = np.linalg.solve(metric, beyond - jacobian.T @ e - prior_gradient)
             steps += 1
             gained = False
             for _ in range(6):  # halve until the likelihood rises
