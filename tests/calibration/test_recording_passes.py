@@ -1,6 +1,6 @@
 """The whole-recording fit's filter passes (recording_passes.py): forked equals serial, new densities reach forked workers,
-a re-tune and a re-scaled basis where the first whole stage ends, whole stages while they gain, a gated marker counted
-at the gate, the innovations' whitening against a frame-by-frame computation."""
+a re-tune and a re-scaled basis where the first whole stage ends, whole stages while they gain, the likelihood's
+gradient, a gated marker counted at the gate, the innovations' whitening against a frame-by-frame computation."""
 
 from __future__ import annotations
 
@@ -13,7 +13,14 @@ import scipy.linalg
 from artic_est.body.model import MarkerModel
 from artic_est.calibration import calibrate, recording
 from artic_est.calibration.identifiability import identified_directions
-from artic_est.calibration.recording import _recording_basis, fit_recording, recording_information, stages
+from artic_est.calibration.recording import (
+    DIFFERENCE_STEP,
+    _recording_basis,
+    fit_recording,
+    likelihood_gradient,
+    recording_information,
+    stages,
+)
 from artic_est.calibration.recording_passes import _Passes, _run, _Whitening
 from artic_est.sources import simulate
 from artic_est.tracking.ekf import JerkEKF
@@ -136,6 +143,35 @@ def test_whole_stages_follow_while_the_last_one_still_gains(finger, monkeypatch,
     assert recording.EXTRA_STAGES >= 1
     assert seen.count("refining on the recording") == len(stages(len(data), retuned=True)) + extra
     assert plain.count("refining on the recording") == len(stages(len(data)))  # a refine's climb: its stages only
+
+
+def test_the_likelihoods_gradient_from_its_forward_differences_beats_the_whitened_innovations(finger):
+    """`likelihood_gradient` near the maximum, in the recording's posterior stds: nearer the central-difference gradient
+    of the held passes' likelihood than -J'e (whitened at p, S held), which misses S's change with p."""
+    truth = subject(finger)
+    data, _ = simulate(finger, seconds=2.0, rate=480.0, noise=0.003, occlusion=0.1, seed=4, params=truth)
+    start = calibrate(finger, data.markers, frames=100)
+    begin = finger.with_params(start.params)
+    p = fit_recording(begin, data.times, data.markers, start.information, workers=1).params
+    directions, ratios = identified_directions(begin, start.information)
+    before = directions / np.sqrt(1.0 + ratios)
+    passes = _Passes(begin, data.times, data.markers, 1, 2 * before.shape[1], {})
+    try:
+        basis = _recording_basis(passes, p, before @ before.T)
+        held = passes.run(p, len(data)).used.copy()
+        base = passes.run(p, len(data), held)
+        whitening = _Whitening(base, data.markers)
+        e = whitening.residuals(base.predicted)
+        moved, likelihood = passes.held([p + DIFFERENCE_STEP * b for b in basis.T], len(data), held)
+        jacobian = np.stack([(whitening.residuals(m) - e) / DIFFERENCE_STEP for m in moved], axis=1)
+        h = 0.01
+        up, down = (passes.held([p + s * h * b for b in basis.T], len(data), held)[1] for s in (1, -1))
+    finally:
+        passes.close()
+    gradient = (up - down) / (2 * h)
+    estimate = likelihood_gradient(likelihood - base.likelihood, jacobian)
+    assert np.linalg.norm(estimate - gradient) < 0.75 * np.linalg.norm(-jacobian.T @ e - gradient)
+    assert np.linalg.norm(estimate - gradient) < 0.4 * np.linalg.norm(gradient)
 
 
 def test_the_fits_likelihood_counts_a_gated_marker_as_one_at_the_gate(finger):
