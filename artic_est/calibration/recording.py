@@ -22,10 +22,11 @@ predicted from the others. Here:
   DIP length came +1.6 ± 0.4 mm long over 30 recordings of 2,000 frames, −0.1 ± 0.4 with the truth's);
 - variables: the identifiable directions only, scaled by the subset's posterior std;
 - Gauss–Newton on the filter's whitened innovations in `stages` (a quarter of a recording of 8,000
-  frames or more, then all of it three times: after the first whole stage in a basis scaled by the whole
-  recording's information, and up to `EXTRA_STAGES` more while they gain), each with the markers the filter uses at
-  its start held (a pass with nothing gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating
-  changes it continuously) and the Jacobian by forward differences (one filter pass per direction, the passes
+  frames or more, then all of it three times; on a recording of `THOROUGH_FRAMES` or more, after the first whole
+  stage in a basis scaled by the whole recording's information, along the likelihood's own gradient, and up to
+  `EXTRA_STAGES` more while they gain), each with the markers the filter uses at its start held (a pass with
+  nothing gated is smooth in p; the likelihood counts a gated marker as one at the gate, so that gating changes it
+  continuously) and the Jacobian by forward differences (one filter pass per direction, the passes
   stepped together (`Lockstep`) and forked over up to two processes), Broyden-updated between; a step is
   halved until the likelihood rises (from a far start, `refine`'s: climbed again from a basis scaled
   where it ended while the last stage still gained). The posterior is the recording's per-frame information at the filtered
@@ -60,11 +61,12 @@ Array = npt.NDArray[np.float64]
 MAX_ITERATIONS = 10  # per stage; a step costs one or two filter passes
 MIN_STAGE_FRAMES = 2000  # a first stage on a quarter of the recording needs at least these
 STEP_TOLERANCE = 0.05  # a step below this many posterior stds in every direction has converged
-DIFFERENCE_STEP = 0.2  # forward-difference step, in the start's posterior stds
+DIFFERENCE_STEP = 0.2  # forward-difference step, in the basis' posterior stds (the start's, after the re-tune the recording's)
 MAX_RESTARTS = 3  # climbs after the first from a far start, each from a basis taken anew where the last one ended
 RESTART_GAIN = 1.0  # a climb whose last stage gained this much [nats] was still rising: climb again
-EXTRA_STAGES = 4  # after the re-tune's `stages`, most whole stages more while the last one gained STAGE_GAIN [nats]
-STAGE_GAIN = 1.0
+EXTRA_STAGES = 4  # a thorough climb's: after its `stages`, most whole stages more while the last one gained STAGE_GAIN
+STAGE_GAIN = 1.0  # [nats]
+THOROUGH_FRAMES = 8000  # a re-tuned climb over this many frames or more is thorough (`_climb`)
 
 
 @dataclass(frozen=True)
@@ -260,11 +262,14 @@ def _climb(
     passes: _Passes, p: Array, basis: Array, objective: _Objective, markers: Array, iterations: int, progress, retune=None
 ) -> tuple[Array, int, float]:
     """`fit_recording`'s Gauss–Newton `stages` from p in the variables p + basis z (basis (P, r)); given `retune`, the
-    stages after the first whole one with the densities `retune(p)` gives where it ended, in a basis scaled by the
-    whole recording's information there (`_recording_basis`: one of the start's stds is many of the recording's, and
-    a forward difference that coarse stopped the hand plugin's fit 1,150 nats below the truth), and up to
-    `EXTRA_STAGES` whole stages more while the last one gained `STAGE_GAIN` (the finer basis keeps gaining where the
-    coarse one had stopped: on 3 finger subjects the DIP went from 1.23x to 1.03x the true model's RMSE).
+    stages after the first whole one with the densities `retune(p)` gives where it ended.
+
+    A re-tuned climb over `THOROUGH_FRAMES` or more is thorough: after the re-tune it steps in a basis scaled by the
+    whole recording's information there (`_recording_basis`: one of the start's stds is many of the recording's,
+    and a forward difference that coarse stopped the hand plugin's fit 1,150 nats below the truth), along the
+    likelihood's own gradient (`likelihood_gradient`), and it runs up to `EXTRA_STAGES` whole stages more while
+    the last one gained `STAGE_GAIN`. On shorter recordings the three made Fig. 3's fit worse (200 frames: the
+    worst parameter 1.04 -> 1.47 floors; 2,000: the DIP length 1.03 -> 1.29), at 10,000 better (1.07 -> 0.89).
 
     Returns:
         p at the end, the steps taken, and what the last stage gained in the objective [nats].
@@ -273,13 +278,15 @@ def _climb(
     lower, upper = prm.lower, prm.upper
     steps, gain = 0, 0.0
     sizes = stages(len(passes.times), retuned=retune is not None)
-    for stage in range(len(sizes) + (EXTRA_STAGES if retune is not None else 0)):  # a refine climbs again as a whole instead
+    thorough = retune is not None and len(passes.times) >= THOROUGH_FRAMES  # a refine climbs again as a whole instead
+    for stage in range(len(sizes) + (EXTRA_STAGES if thorough else 0)):
         if stage >= len(sizes) and gain < STAGE_GAIN:
             break
         frames = sizes[min(stage, len(sizes) - 1)]
         if retune is not None and stage == len(sizes) - 2:  # where the first whole stage ended
             passes.set_psd(retune(p))
-            basis = _recording_basis(passes, p, basis @ basis.T)
+            if thorough:
+                basis = _recording_basis(passes, p, basis @ basis.T)
         r = basis.shape[1]
         unbasis = np.linalg.pinv(basis)
         held = passes.run(p, frames).used.copy()
@@ -294,7 +301,7 @@ def _climb(
         )
         jacobian = np.stack([(whitening.residuals(m) - e) / DIFFERENCE_STEP for m in moved], axis=1)
         # the likelihood's gradient beyond -J'e, from S's change with p (held fixed in the whitening), kept through the stage
-        beyond = likelihood_gradient(moved_likelihood - base.likelihood, jacobian) + jacobian.T @ e
+        beyond = likelihood_gradient(moved_likelihood - base.likelihood, jacobian) + jacobian.T @ e if thorough else 0.0
         prior_z, prior_gradient = objective.prior_in(basis, p)
         for _ in range(iterations):
             metric = jacobian.T @ jacobian + prior_z

@@ -117,24 +117,33 @@ def test_after_the_retune_the_fit_steps_in_the_recordings_posterior_stds(finger,
     assert np.linalg.eigvalsh(span - basis @ basis.T).min() > -1e-15  # the posterior within the start's: narrower
     assert np.sum(basis**2) < 0.5 * np.sum(before**2)  # 960 frames tell more than the start's 100
 
-    calls = []
+    calls, retuned = [], []
     monkeypatch.setattr(recording, "_recording_basis", lambda *a: calls.append(a[1].copy()) or _recording_basis(*a))
-    retuned = []
-    fit_recording(begin, data.times, data.markers, start.information, workers=1,
-                  retune=lambda p: retuned.append(p.copy()) or np.full(finger.nv, 3e3))
+
+    def fit(thorough_frames: int, retune: bool) -> None:
+        monkeypatch.setattr(recording, "THOROUGH_FRAMES", thorough_frames)
+        tune = (lambda p: retuned.append(p.copy()) or np.full(finger.nv, 3e3)) if retune else None
+        fit_recording(begin, data.times, data.markers, start.information, workers=1, retune=tune)
+
+    fit(len(data), retune=True)
     assert len(calls) == 1 and np.array_equal(calls[0], retuned[0])  # re-scaled once, where the densities were re-tuned
-    fit_recording(begin, data.times, data.markers, start.information, workers=1)
-    assert len(calls) == 1  # without a re-tune (a refine's climb) the start's basis stays
+    fit(len(data) + 1, retune=True)  # a recording shorter than THOROUGH_FRAMES keeps the start's basis
+    fit(len(data), retune=False)  # so does a refine's climb (no re-tune)
+    assert len(calls) == 1 and len(retuned) == 2
 
 
-@pytest.mark.parametrize("stage_gain, extra", [(-np.inf, recording.EXTRA_STAGES), (np.inf, 0)])
-def test_whole_stages_follow_while_the_last_one_still_gains(finger, monkeypatch, stage_gain, extra):
-    """After the re-tune's `stages`, up to EXTRA_STAGES more whole stages while the last one gained STAGE_GAIN (here:
-    always, never); a fit without a re-tune (a refine's climb) runs its stages only."""
+@pytest.mark.parametrize("stage_gain, thorough_frames, extra", [(-np.inf, 960, recording.EXTRA_STAGES), (np.inf, 960, 0),
+                                                                 (-np.inf, recording.THOROUGH_FRAMES, 0)])
+def test_whole_stages_follow_while_the_last_one_still_gains(finger, monkeypatch, stage_gain, thorough_frames, extra):
+    """A thorough climb (re-tuned, THOROUGH_FRAMES or more) runs up to EXTRA_STAGES more whole stages after its `stages`
+    while the last one gained STAGE_GAIN (here: always, never); a shorter one, or one without a re-tune (a refine's),
+    its stages only."""
     truth = subject(finger)
     data, _ = simulate(finger, seconds=2.0, rate=480.0, noise=0.003, occlusion=0.1, seed=4, params=truth)
+    assert len(data) == 960 < recording.THOROUGH_FRAMES
     start = calibrate(finger, data.markers, frames=100)
     monkeypatch.setattr(recording, "STAGE_GAIN", stage_gain)
+    monkeypatch.setattr(recording, "THOROUGH_FRAMES", thorough_frames)
     seen, plain = [], []
     begin = finger.with_params(start.params)
     fit_recording(begin, data.times, data.markers, start.information, workers=1,
