@@ -32,9 +32,9 @@ predicted from the others. Here:
   where it ended while the last stage still gained). The posterior is the recording's per-frame information at the filtered
   poses with the prior.
 
-Cost: about 3 · (2 + directions) + 1/4 · directions + 40 filter passes, linear in frames, all but ~7 of them
-held passes in lockstep at 1/4 (a batch) to 1/2 (alone) of a filter pass's time (the index finger: 27
-directions, 10,000 frames in 13-15 s on 2 cores), and the densities' 3 · (2 nv + 2) held passes over the first
+Cost: about (3 + k) · (2 + directions) + 1/4 · directions + 40 filter passes (k ≤ `EXTRA_STAGES`), linear in
+frames, all but ~7 of them held passes in lockstep at 1/4 (a batch) to 1/2 (alone) of a filter pass's time (the
+index finger: 27 directions, 10,000 frames in 18.7 s on 2 cores), and the densities' 3 · (2 nv + 2) held passes over the first
 20 s, then 2 · (2 nv + 2) again (1-2 s on a finger; ~57 s at the start on the 26-coordinate hand plugin).
 """
 
