@@ -141,8 +141,8 @@ def fit_recording(
         restarts: Most climbs after the first (`MAX_RESTARTS` from a far start, e.g. `refine_on_recording`'s;
             0 from a near one, a whole-recording calibration's 200-frame joint solve).
         retune: Optional `retune(p)` -> the jerk spectral densities (nv,) tuned at the p where a climb's first whole
-            stage ended, which its two stages after that run with (`calibrate_recording`'s: densities tuned at a start
-            the joint solve's errors-in-variables bias bent keep the fit bent).
+            stage ended, which the stages after it run with (`calibrate_recording`'s: densities tuned at a start the
+            joint solve's errors-in-variables bias bent keep the fit bent).
         **options: As `JerkEKF` (`jerk_psd` tuned to the recording, `marker_std`).
     """
     times, markers = np.asarray(times, dtype=float), np.asarray(markers, dtype=float)
@@ -269,7 +269,7 @@ def _climb(
     and a forward difference that coarse stopped the hand plugin's fit 1,150 nats below the truth), along the
     likelihood's own gradient (`likelihood_gradient`), and it runs up to `EXTRA_STAGES` whole stages more while
     the last one gained `STAGE_GAIN`. On shorter recordings the three made Fig. 3's fit worse (200 frames: the
-    worst parameter 1.04 -> 1.47 floors; 2,000: the DIP length 1.03 -> 1.29), at 10,000 better (1.07 -> 0.89).
+    worst parameter 1.04 -> 1.47 floors; 2,000: the DIP length 1.03 -> 1.29), at 10,000 (6 runs) better (1.07 -> 0.89).
 
     Returns:
         p at the end, the steps taken, and what the last stage gained in the objective [nats].
