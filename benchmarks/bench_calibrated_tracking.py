@@ -24,7 +24,8 @@ and with the largest `--frames` entry must not make tracking worse than the conf
 
 Bodies: `finger` (the index finger plugin, 4 DOF, 7 markers), `hand` (the hand plugin, floating,
 26 DOF, 18 markers), `thirdparty` (the Allegro right hand shipped by the PyPI package
-`example-robot-data`, floating, 22 DOF, our 30 markers: see third_party.py), or a config of yours (`--bodies FILE.yaml`,
+`example-robot-data`, floating, 22 DOF, our 30 markers: see third_party.py), `trifinger` (TriFinger's robot finger from
+the same package, fixed base, 3 DOF, our 8 markers; not in the defaults), or a config of yours (`--bodies FILE.yaml`,
 2 mm noise).
 
 The two library calls sit in `calibrate_model` and `track` below, one place each. As `artic-est track`
@@ -39,7 +40,7 @@ joint from 4.49x to 1.62x the true model on seed 0 (2.28x, ring_dip, pooled over
 joint solve 5.8x longer (175 s against 30 s); over seeds 0-2 (pooled) only 2.86x -> 2.37x worst, median 1.23x -> 1.21x,
 the whole calibration 1.14-1.22x longer.
 
-Run: python benchmarks/bench_calibrated_tracking.py [--quick] [--bodies finger hand thirdparty FILE.yaml]
+Run: python benchmarks/bench_calibrated_tracking.py [--quick] [--bodies finger hand thirdparty trifinger FILE.yaml]
      [--frames 20 200 all] [--conditions ...] [--seconds 20] [--seeds 1] [--refine | --no-refine] [--start-frames N] [--save OUT.json]
 
 BLAS threads are set to 1 (OPENBLAS_NUM_THREADS, unless already set).
@@ -105,6 +106,7 @@ CONDITIONS = {
 }
 QUICK = {"bodies": ["finger"], "frames": ["20", "200"], "conditions": ["nominal", "outliers"]}
 DEFAULTS = {"bodies": ["finger", "hand", "thirdparty"], "frames": ["20", "200", "all"], "conditions": list(CONDITIONS)}
+NAMED_BODIES = ("finger", "hand", "thirdparty", "trifinger")
 
 
 def is_config(name: str) -> bool:
@@ -122,6 +124,8 @@ def load_body(name: str) -> tuple[MarkerModel, float, str]:
         return MarkerModel.from_plugin("hand"), 0.002, "hand plugin"
     import third_party
 
+    if name == "trifinger":
+        return third_party.trifinger(), 0.002, f"TriFinger's finger ({third_party.PACKAGE} {third_party.package_version()})"
     return third_party.allegro(), 0.002, f"Allegro right hand ({third_party.PACKAGE} {third_party.package_version()})"
 
 
@@ -281,7 +285,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument(
         "--bodies", nargs="+", metavar="BODY",
-        help="finger, hand, thirdparty, or a config's FILE.yaml (any body of yours; 2 mm noise) (default: the three; --quick: finger)",
+        help="finger, hand, thirdparty, trifinger, or a config's FILE.yaml (any body of yours; 2 mm noise) (default: the first "
+        "three; --quick: finger)",
     )
     parser.add_argument("--frames", nargs="+", metavar="N|all", help="calibration frame counts (default 20 200 all; --quick: 20 200)")
     parser.add_argument(
@@ -312,9 +317,9 @@ def main() -> None:
     CONSIDER = False if args.no_consider else None
     preset = QUICK if args.quick else DEFAULTS
     bodies = args.bodies or preset["bodies"]
-    unknown = [b for b in bodies if b not in DEFAULTS["bodies"] and not is_config(b)]
+    unknown = [b for b in bodies if b not in NAMED_BODIES and not is_config(b)]
     if unknown:
-        raise SystemExit(f"--bodies: {unknown[0]!r} is none of finger, hand, thirdparty, nor a config's .yaml path")
+        raise SystemExit(f"--bodies: {unknown[0]!r} is none of {', '.join(NAMED_BODIES)}, nor a config's .yaml path")
     frames = parse_frames(args.frames or preset["frames"])
     conditions = args.conditions or preset["conditions"]
     start = time.perf_counter()
@@ -336,7 +341,7 @@ def main() -> None:
         log(f"{body}: {description}, nv {model.nv}, {model.n_markers} markers")
         calibrate(model, simulate(model, seconds=0.2, noise=noise, seed=99)[0].markers, frames=5)  # warm-up (numba)
         cases = {}
-        rng_seed = {"finger": 0, "hand": 1, "thirdparty": 2}.get(body, 3)
+        rng_seed = {"finger": 0, "hand": 1, "thirdparty": 2}.get(body, 3)  # trifinger: 3, as a config
         cases["perturbed"] = run_case(
             model, noise,
             lambda s, model=model, seed=rng_seed: perturbed_subject(model, np.random.default_rng([seed, s]), 0.0035, told_only=True),

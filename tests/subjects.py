@@ -13,7 +13,7 @@ from artic_est.calibration.subjects import perturbed_subject
 from artic_est.sources import simulate
 from artic_est.tracking.recording import track_recording, tracking_errors, tune_jerk_psd
 
-from conftest import INDEX_FINGER
+from conftest import INDEX_FINGER, MODELS
 
 NOISE_M = 0.003
 
@@ -54,6 +54,22 @@ def subject(model: MarkerModel, seed: int = 3) -> np.ndarray:
     delta[prm.offsets] = rng.normal(0.0, 0.003, prm.offsets.stop - prm.offsets.start)
     delta[0:3] = rng.normal(0.0, 0.004, 3)
     return model.p + told_part(model, delta)
+
+
+def far_turning_reach():
+    """tests/models/reach.yaml, a subject of it and 5 s of its motion (480 Hz, 2 mm noise) on which the joint solve on
+    200 frames turns the elbow's markers and the base far along their conventions (41 posterior stds rms from the truth):
+    (model, truth (P,), data)."""
+    model = MarkerModel.from_yaml(MODELS / "reach.yaml")
+    truth = perturbed_subject(model, np.random.default_rng([3, 6]), 0.0035, told_only=True)
+    data, _ = simulate(model, seconds=5.0, rate=480.0, noise=0.002, seed=6001, params=truth, occlusion=0.1)
+    return model, truth, data
+
+
+def posterior_distance(result, truth: np.ndarray) -> float:
+    """RMS over the free parameters of a calibration's error from the truth (P,) in its posterior stds."""
+    free = result.std > 0
+    return float(np.sqrt(np.mean(((result.params - truth)[free] / result.std[free]) ** 2)))
 
 
 def scenario():

@@ -23,7 +23,7 @@ the poses (`posterior`).
 Modules, each importing only those listed before it:
 
     poses.py        many frames' poses at once: IK seeds, refinements, refits (couplings included)
-    identifiability.py  what the markers cannot tell: the directions left to the priors, told_part
+    identifiability.py  what the markers cannot tell: the directions left to the priors, told_part, on_conventions
     result.py       CalibrationResult and its summary; calibrated_model
     inputs.py       the marker array and the frames asked for, checked; the frames' IK seeds
     base_prior.py   a fixed base's prior re-centred where the markers put it

@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+import pinocchio as pin
+from scipy.optimize import minimize_scalar
 
 from ..body.model import MarkerModel
 from .poses import Couplings
@@ -254,3 +256,92 @@ def told_part(model: MarkerModel, delta: npt.ArrayLike, qs: Array | None = None,
     out = delta.copy()
     out[free] = (keep @ np.where(free, delta / np.where(free, std, 1.0) ** 2, 0.0))[free]
     return out
+
+
+LINEAR_ROTATION_RAD = 0.05  # a convention's turn below this is undone linearly (its error ~ r φ²/2: 0.1 mm at 10 cm)
+_TURN_GRID = np.linspace(-np.pi, np.pi, 721)  # the turns tried for the one nearest the reference, then refined
+
+
+def on_conventions(model: MarkerModel, p: Array, information: Array, reference: Array) -> tuple[Array, Array]:
+    """p (P,) moved to the config's conventions: its move from `reference` (P,) along the directions the data
+    leave to the priors undone (`told_part`), a turn about a joint's axis undone exactly; and the turns (nv,) [rad]
+    in those joints' tangent coordinates (a pose q fits the same markers as q ⊕ -turns).
+
+    A solve can turn the markers of a link that carries no other parameter (a distal phalanx) far
+    about its joint's axis, or a fixed base with the markers on it about its first joint's, while that
+    joint's angle shifts to match: the data cannot tell (TriFinger's finger: its lower link 43°; tests/models/
+    reach.yaml: its elbow's link 80° and its base 37°; the index finger's DIP 17°). Undone linearly, a turn that far leaves the markers off their
+    circle (TriFinger's two lower markers 18 mm further apart: the filter's likelihood 34,000 nats
+    down, and a whole-recording fit from there diverged). So each such turn (`_turn`; beyond
+    `LINEAR_ROTATION_RAD`) is undone exactly, to the angle nearest `reference` in the prior's stds,
+    the information (P, P) carried along; the rest of the move is undone linearly.
+    """
+    p, information = np.array(p, dtype=float), np.array(information, dtype=float)
+    prm = model.params
+    weights = np.where(prm.std > 0, 1.0 / np.where(prm.std > 0, prm.std, 1.0) ** 2, 0.0)
+    data = model.pin_model.createData()
+    pin.forwardKinematics(model.pin_model, data, pin.neutral(model.pin_model))
+    turns = np.zeros(model.nv)
+    for j in range(1, model.pin_model.njoints):
+        motion = np.asarray(data.joints[j].S).reshape(6, -1)
+        if motion.shape[1] != 1 or np.any(motion[:3]):
+            continue  # not a revolute joint
+        axis = motion[3:, 0] / np.linalg.norm(motion[3:, 0])
+        for proximal in (False, True):
+            if proximal and (model.floating or model.pin_model.parents[j] != 0):
+                continue  # only a fixed base turns with its first joint's axis
+            turned = _turn(model, j, axis, proximal)
+            tangent = (turned(p, 1e-6) - turned(p, -1e-6)) / 2e-6
+            if not tangent.any() or not tangent @ information @ tangent < DEFAULT_THRESHOLD * (tangent**2 @ weights):
+                continue  # nothing turns, or the data tell this turn: not a convention
+            angle = _nearest_turn(turned, p, weights, reference)
+            if abs(angle) <= LINEAR_ROTATION_RAD:
+                continue
+            jacobian = np.column_stack([(turned(p + h, angle) - turned(p - h, angle)) / 2e-7 for h in 1e-7 * np.eye(len(p))])
+            back = np.linalg.pinv(jacobian)
+            p, information = turned(p, angle), back.T @ information @ back
+            turns[model.pin_model.idx_vs[j]] += angle
+    return reference + told_part(model, p - reference, information=information), turns
+
+
+def _nearest_turn(turned, p: Array, weights: Array, reference: Array) -> float:
+    """The angle [rad] (within ±π) that `turned(p, angle)` brings nearest `reference` (P,) in the prior's weights (P,) (1/std²)."""
+
+    def far(angle: float) -> float:
+        return float(weights @ (turned(p, angle) - reference) ** 2)
+
+    nearest = float(_TURN_GRID[int(np.argmin([far(a) for a in _TURN_GRID]))])
+    spacing = _TURN_GRID[1] - _TURN_GRID[0]
+    return float(minimize_scalar(far, bounds=(nearest - spacing, nearest + spacing), method="bounded", options={"xatol": 1e-10}).x)
+
+
+def _turn(model: MarkerModel, joint: int, axis: Array, proximal: bool):
+    """`turned(p, angle)` -> p (P,) with the markers of the joint's link (`proximal`: a fixed base's pose and its
+    markers, the other way) turned by angle [rad] about the joint's axis (its frame's `axis`, (3,)) through its
+    origin: with the joint's angle shifted by -angle, every marker stays where it was."""
+    layout, prm = model.layout, model.params
+    offsets = np.arange(len(model.p))[prm.offsets].reshape(-1, 3)  # (M, 3) each marker's offset parameters
+    mine = np.flatnonzero(layout.marker_joint == (0 if proximal else joint))
+    rot, trans = layout.link_rot[mine], layout.link_trans[mine]  # each marker's link in its joint's frame
+
+    placements: dict[bytes, pin.SE3] = {}  # the joint's placement in the root's frame, per p (its segment's length)
+
+    def turned(p: Array, angle: float) -> Array:
+        out = p.copy()
+        if proximal:  # in the root's frame, about the joint's origin there
+            key = p.tobytes()
+            if key not in placements:
+                placements[key] = model.with_params(p).pin_model.jointPlacements[joint].copy()
+            origin, spin = placements[key].translation, pin.exp3(angle * (placements[key].rotation @ axis))
+            base_rot = model._prior_rot @ pin.exp3(p[3:6])
+            out[0:3] = p[0:3] + base_rot @ (origin - spin @ origin)
+            out[3:6] = pin.log3(model._prior_rot.T @ base_rot @ spin)
+            move = lambda y: spin.T @ (y - origin) + origin  # noqa: E731
+        else:
+            spin = pin.exp3(angle * axis)
+            move = lambda y: spin @ y  # noqa: E731
+        for i, r, t in zip(mine, rot, trans):
+            out[offsets[i]] = r.T @ (move(r @ p[offsets[i]] + t) - t)
+        return out
+
+    return turned

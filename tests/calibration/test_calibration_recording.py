@@ -18,7 +18,7 @@ from artic_est.sources import simulate
 from artic_est.tracking.recording import refines_by_default
 
 from conftest import INDEX_FINGER, MODELS
-from subjects import subject
+from subjects import far_turning_reach, posterior_distance, subject
 
 
 @pytest.fixture(scope="module")
@@ -98,3 +98,12 @@ def test_a_thumb_whose_joints_move_unlike_one_another_is_calibrated_within_its_s
     told = [i for i in range(thumb.params.segments.start, len(truth)) if not whole.prior_decided[i]]
     z = np.abs(whole.params - truth)[told] / whole.std[told]
     assert z.max() <= 3.0, dict(zip(np.array(thumb.params.names)[told], z.round(1)))
+
+
+def test_a_start_turned_far_along_the_conventions_does_not_lead_the_fit_astray():
+    """The joint solve that starts it turned a link's markers and the base far (tests/models/reach.yaml): undone
+    exactly (`on_conventions`), the fit comes within 2 posterior stds rms of the truth (measured 0.98). Undone
+    linearly, the start's markers left their circle and the fit diverged: 109 stds, a marker 0.43 m off."""
+    model, truth, data = far_turning_reach()
+    whole = calibrate(model, data.markers, frames="all", times=data.times)
+    assert posterior_distance(whole, truth) < 2.0

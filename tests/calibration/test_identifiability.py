@@ -5,6 +5,7 @@ finger on the whole hand; the told part of a change, the identified directions, 
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 import pytest
 import scipy.linalg
 
@@ -13,8 +14,10 @@ from artic_est.calibration import calibrate
 from artic_est.calibration.identifiability import (
     DEFAULT_THRESHOLD,
     INVISIBLE,
+    _turn,
     frame_information,
     identified_directions,
+    on_conventions,
     prior_root,
     spanning_poses,
     told_part,
@@ -82,6 +85,61 @@ def test_told_part_removes_a_change_the_markers_cannot_see_and_keeps_a_told_one(
         moved = marker_positions(finger.with_params(finger.p + change), poses)
         worst = np.abs(marker_positions(finger, seed_poses(finger, moved)) - moved).max()  # [m]
         assert (worst < 2e-4) == fits, worst  # measured 0.07 mm (second order) and 10.7 mm
+
+
+def test_on_conventions_turns_a_far_turned_link_back_exactly(finger):
+    """The distal link's markers turned 0.7 rad about its joint (every pose's angle shifted back: the same markers) are
+    turned back to the config exactly, a told change (a segment length) kept; undone linearly they land millimetres
+    off, the markers pulled off their circle."""
+    model, layout = finger.pin_model, finger.layout
+    distal = int(layout.marker_joint.max())  # the last joint: its link carries markers and nothing else
+    mine = np.flatnonzero(layout.marker_joint == distal)
+    data = model.createData()
+    q = pin.neutral(model)
+    turned_q = q.copy()
+    turned_q[model.idx_qs[distal]] += 0.7
+    pin.forwardKinematics(model, data, q)
+    before = data.oMi[distal].copy()
+    pin.forwardKinematics(model, data, turned_q)
+    turn = before.inverse() * data.oMi[distal]  # the joint frame's motion, in itself
+    offsets = np.arange(len(finger.p))[finger.params.offsets].reshape(-1, 3)
+    turned = finger.p.copy()
+    for i in mine:
+        r, t = layout.link_rot[i], layout.link_trans[i]
+        turned[offsets[i]] = r.T @ (turn.act(r @ finger.p[offsets[i]] + t) - t)
+    poses = spanning_poses(finger, 50)
+    back = poses.copy()
+    back[:, model.idx_qs[distal]] -= 0.7
+    assert_close(marker_positions(finger.with_params(turned), back), marker_positions(finger, poses), atol=1e-12)
+    longer = np.zeros_like(turned)
+    longer[finger.params.segments.start] = 0.004  # the first segment 4 mm longer: told
+    information = frame_information(finger, turned + longer, back)
+    kept, turns = on_conventions(finger, turned + longer, information, finger.p)
+    assert_close(kept, finger.p + longer, atol=1e-9)
+    assert_close(turns, -0.7 * (np.arange(finger.nv) == model.idx_vs[distal]), atol=1e-9)  # poses ⊕ -turns: the config's
+    linear = finger.p + told_part(finger, turned + longer - finger.p, information=information)
+    assert np.abs(linear - finger.p - longer).max() > 1e-3
+
+
+def test_on_conventions_turns_a_far_turned_base_back_exactly(finger):
+    """The fixed base and the markers on it turned 0.6 rad about the first joint's axis (that joint's angle shifted
+    back: the same markers, by the model's own kinematics) are turned back exactly, a told change kept."""
+    model = finger.pin_model
+    first = int(np.flatnonzero(np.asarray(model.parents) == 0)[1])  # the joint on the root (0 is the universe)
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    axis = np.asarray(data.joints[first].S)[3:].ravel()
+    turned = _turn(finger, first, axis, proximal=True)(finger.p, 0.6)
+    poses = spanning_poses(finger, 50)
+    back = poses.copy()
+    back[:, model.idx_qs[first]] -= 0.6
+    assert_close(marker_positions(finger.with_params(turned), back), marker_positions(finger, poses), atol=1e-12)
+    longer = np.zeros_like(turned)
+    longer[finger.params.segments.start] = 0.004
+    information = frame_information(finger, turned + longer, back)
+    kept, turns = on_conventions(finger, turned + longer, information, finger.p)
+    assert_close(kept, finger.p + longer, atol=1e-7)
+    assert_close(turns, -0.6 * (np.arange(finger.nv) == model.idx_vs[first]), atol=1e-7)
 
 
 def test_identified_directions_are_one_prior_std_each_and_leave_only_what_the_priors_decide(finger):
