@@ -259,7 +259,7 @@ def told_part(model: MarkerModel, delta: npt.ArrayLike, qs: Array | None = None,
 
 
 LINEAR_ROTATION_RAD = 0.05  # a convention's turn below this is undone linearly (its error ~ r φ²/2: 0.1 mm at 10 cm)
-_TURN_GRID = np.linspace(-np.pi, np.pi, 721)  # the turns tried for the one nearest the reference, then refined
+_TURN_GRID = np.linspace(-np.pi, np.pi, 181)  # 2° apart: the turns tried for the one nearest the reference, then refined
 
 
 def on_conventions(model: MarkerModel, p: Array, information: Array, reference: Array) -> tuple[Array, Array]:
