@@ -262,26 +262,26 @@ LINEAR_ROTATION_RAD = 0.05  # a convention's turn below this is undone linearly 
 _TURN_GRID = np.linspace(-np.pi, np.pi, 181)  # 2° apart: the turns tried for the one nearest the reference, then refined
 
 
-def on_conventions(model: MarkerModel, p: Array, information: Array, reference: Array) -> tuple[Array, Array]:
+def on_conventions(model: MarkerModel, p: Array, information: Array, reference: Array) -> Array:
     """p (P,) moved to the config's conventions: its move from `reference` (P,) along the directions the data
-    leave to the priors undone (`told_part`), a turn about a joint's axis undone exactly; and the turns (nv,) [rad]
-    in those joints' tangent coordinates (a pose q fits the same markers as q ⊕ -turns).
+    leave to the priors undone (`told_part`), a turn about a joint's axis undone exactly (the poses that fit p fit
+    the result with that joint's angle turned back).
 
     A solve can turn the markers of a link that carries no other parameter (a distal phalanx) far
     about its joint's axis, or a fixed base with the markers on it about its first joint's, while that
-    joint's angle shifts to match: the data cannot tell (TriFinger's finger: its lower link 43°; tests/models/
-    reach.yaml: its elbow's link 80° and its base 37°; the index finger's DIP 17°). Undone linearly, a turn that far leaves the markers off their
-    circle (TriFinger's two lower markers 18 mm further apart: the filter's likelihood 34,000 nats
-    down, and a whole-recording fit from there diverged). So each such turn (`_turn`; beyond
-    `LINEAR_ROTATION_RAD`) is undone exactly, to the angle nearest `reference` in the prior's stds,
-    the information (P, P) carried along; the rest of the move is undone linearly.
+    joint's angle shifts to match: the data cannot tell (TriFinger's finger: its lower link 43°;
+    tests/models/reach.yaml: its elbow's link 80°, its base 37°; the index finger's DIP 17°). Undone
+    linearly, a turn that far leaves the markers off their circle (TriFinger's two lower markers 18 mm
+    further apart: the filter's likelihood 34,000 nats down, and a whole-recording fit from there
+    diverged). So each such turn (`_turn`; beyond `LINEAR_ROTATION_RAD`) is undone exactly, to the
+    angle nearest `reference` in the prior's stds, the information (P, P) carried along; the rest of
+    the move is undone linearly.
     """
     p, information = np.array(p, dtype=float), np.array(information, dtype=float)
     prm = model.params
     weights = np.where(prm.std > 0, 1.0 / np.where(prm.std > 0, prm.std, 1.0) ** 2, 0.0)
     data = model.pin_model.createData()
     pin.forwardKinematics(model.pin_model, data, pin.neutral(model.pin_model))
-    turns = np.zeros(model.nv)
     for j in range(1, model.pin_model.njoints):
         motion = np.asarray(data.joints[j].S).reshape(6, -1)
         if motion.shape[1] != 1 or np.any(motion[:3]):
@@ -300,8 +300,7 @@ def on_conventions(model: MarkerModel, p: Array, information: Array, reference: 
             jacobian = np.column_stack([(turned(p + h, angle) - turned(p - h, angle)) / 2e-7 for h in 1e-7 * np.eye(len(p))])
             back = np.linalg.pinv(jacobian)
             p, information = turned(p, angle), back.T @ information @ back
-            turns[model.pin_model.idx_vs[j]] += angle
-    return reference + told_part(model, p - reference, information=information), turns
+    return reference + told_part(model, p - reference, information=information)
 
 
 def _nearest_turn(turned, p: Array, weights: Array, reference: Array) -> float:

@@ -14,8 +14,8 @@ predicted from the others. Here:
 
 - start: the joint MAP on a spread-out subset (fast, near the answer), its conventions the input's
   (where the zero pose puts a lone marker: the joint MAP drifts there, `identifiability.on_conventions`
-  undoes it, a far turn about a joint exactly); the jerk model is tuned there by maximum likelihood, one scale and then each
-  coordinate's (`tune_coordinates`: the motion model is the fit's referee, and a compromise between
+  undoes it, a far turn about a joint as a turn); the jerk model is tuned there by maximum likelihood,
+  one scale and then each coordinate's (`tune_coordinates`: the motion model is the fit's referee, and a compromise between
   joints that move unlike one another biases it along the weakly told directions), and each
   coordinate's again where the first whole stage ends (densities tuned at the joint solve's
   errors-in-variables bias keep the fit there: fitted from the truth with them, the index finger's
@@ -393,7 +393,7 @@ def calibrate_recording(
             "or calibrate from N frames (`frames=N`)"
         )
     # the start: the joint solve's estimate in the directions the data tell; the others (conventions) stay at the input's
-    told = np.clip(on_conventions(model, first.params, first.information, model.p)[0], model.params.lower, model.params.upper)
+    told = np.clip(on_conventions(model, first.params, first.information, model.p), model.params.lower, model.params.upper)
     begin = model.with_params(told, marker_std=first.model.config.marker_std)  # the input's prior; the noise the residuals show
     head = MarkerData(times, markers, model.marker_names, (len(times) - 1) / float(times[-1] - times[0])).head(TUNE_SECONDS)
     start_psd = tuned_densities(begin, begin.p, head)

@@ -20,8 +20,8 @@ import numpy.typing as npt
 import scipy.sparse
 from scipy.optimize import least_squares
 
-from .identifiability import on_conventions
-from .poses import SEED_ITERATIONS, Progress, farthest_point_sampling, integrate_poses, pose_features
+from .identifiability import told_part
+from .poses import SEED_ITERATIONS, Progress, farthest_point_sampling, pose_features
 from .problem import _Preconditioned, _Problem
 
 Array = npt.NDArray[np.float64]
@@ -199,23 +199,15 @@ def _keep_conventions(problem: _Problem, x: Array, initial: Array) -> Array:
     axis nothing sees: `identifiability.told_part`); the solve drifts along them through the
     nonlinearity, which turns the tracked angles' zeros away from the config's (a 20-frame
     solve of the index finger: mcp_abd 3-5x the true model's error even once refined on a
-    recording). A far turn of a link's markers or of the base about a joint is undone exactly
-    (`identifiability.on_conventions`), that joint's angles turned with it, wrapped into its limits
-    where the turn takes them past one (a ±180° elbow). The parameters are clipped to their bounds.
+    recording). The parameters are clipped to their bounds. The move is undone linearly here: a far
+    turn undone as a turn (`identifiability.on_conventions`, the whole-recording start's) tracked the
+    real glove's thumb tip at 17 mm RMS after a 50-frame calibration (`tests/test_hand.py`: ≤ 8 mm).
     """
     work, free = problem.model, problem.free
     information = np.zeros((len(initial), len(initial)))
     information[np.ix_(free, free)] = problem.information(x)[0]
-    told, turns = on_conventions(work, problem.params(x), information, initial)
+    told = initial + told_part(work, problem.params(x) - initial, information=information)
     x = x.copy()
     x[problem.n_v :] = np.clip(told, work.params.lower, work.params.upper)[free]
     every = np.arange(problem.n_frames)
-    start = problem.poses(x)
-    if turns.any():  # a link's markers turned back: its angles turn with them (the same markers), a turn past a limit wrapped
-        start = integrate_poses(work, start, np.tile(-turns, (problem.n_frames, 1)))
-        pm = work.pin_model
-        for j in range(1, pm.njoints):
-            if pm.nqs[j] == 1 and turns[pm.idx_vs[j]]:
-                angle, lower, upper = start[:, pm.idx_qs[j]], work.lower[pm.idx_qs[j]], work.upper[pm.idx_qs[j]]
-                angle += np.where(angle < lower, 2.0 * np.pi, 0.0) - np.where(angle > upper, 2.0 * np.pi, 0.0)
-    return problem.reseed(x, every, problem.fit_poses(x, every, start, SEED_ITERATIONS)[0])
+    return problem.reseed(x, every, problem.fit_poses(x, every, problem.poses(x), SEED_ITERATIONS)[0])

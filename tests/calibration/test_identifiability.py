@@ -114,9 +114,7 @@ def test_on_conventions_turns_a_far_turned_link_back_exactly(finger):
     longer = np.zeros_like(turned)
     longer[finger.params.segments.start] = 0.004  # the first segment 4 mm longer: told
     information = frame_information(finger, turned + longer, back)
-    kept, turns = on_conventions(finger, turned + longer, information, finger.p)
-    assert_close(kept, finger.p + longer, atol=1e-9)
-    assert_close(turns, -0.7 * (np.arange(finger.nv) == model.idx_vs[distal]), atol=1e-9)  # poses ⊕ -turns: the config's
+    assert_close(on_conventions(finger, turned + longer, information, finger.p), finger.p + longer, atol=1e-9)
     linear = finger.p + told_part(finger, turned + longer - finger.p, information=information)
     assert np.abs(linear - finger.p - longer).max() > 1e-3
 
@@ -137,9 +135,7 @@ def test_on_conventions_turns_a_far_turned_base_back_exactly(finger):
     longer = np.zeros_like(turned)
     longer[finger.params.segments.start] = 0.004
     information = frame_information(finger, turned + longer, back)
-    kept, turns = on_conventions(finger, turned + longer, information, finger.p)
-    assert_close(kept, finger.p + longer, atol=1e-7)
-    assert_close(turns, -0.6 * (np.arange(finger.nv) == model.idx_vs[first]), atol=1e-7)
+    assert_close(on_conventions(finger, turned + longer, information, finger.p), finger.p + longer, atol=1e-7)
 
 
 def test_identified_directions_are_one_prior_std_each_and_leave_only_what_the_priors_decide(finger):

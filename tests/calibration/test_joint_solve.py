@@ -15,7 +15,7 @@ from artic_est.tracking.recording import track_recording, tracking_errors
 
 from conftest import CHAIN, CHAIN_FLOATING, INDEX_FINGER, assert_close
 from hands import HAND, SETTLE_S, rmse_by_class
-from subjects import NOISE_M, far_turning_reach, posterior_distance, recording
+from subjects import NOISE_M, recording
 
 
 @pytest.fixture(scope="module")
@@ -40,19 +40,6 @@ def test_recovers_identifiable_parameters_within_3_std(path):
     assert np.all(result.std[free] <= model.params.std[free] * (1 + 1e-9)), "data only shrink the prior"
     assert result.rms_m.shape == (model.n_markers,) and np.all(result.rms_m < 3 * NOISE_M)
     assert result.q.shape == (20, model.nq) and len(result.frames) == 20  # the default: 20 frames spanning the 30
-
-
-def test_conventions_kept_after_a_far_turn_fit_as_well():
-    """On a subject where the joint solve turns a link's markers and the base far about their joints (tests/models/
-    reach.yaml), the conventions kept are the truth's, within 1 posterior std rms (measured 0.65; the plain MAP 41),
-    and fit the frames as well: the cost no higher than the plain MAP's (measured 2,115 against 2,438: its prior
-    term gone). Undone linearly, the turned markers left their circle: cost 156,000, 8 stds."""
-    model, truth, data = far_turning_reach()
-    plain = calibrate(model, data.markers, frames=200, keep_conventions=False)
-    kept = calibrate(model, data.markers, frames=200)
-    assert posterior_distance(plain, truth) > 10.0
-    assert posterior_distance(kept, truth) < 1.0
-    assert kept.cost <= plain.cost
 
 
 def test_missing_markers_are_used_for_what_they_show(finger):
