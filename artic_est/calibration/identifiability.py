@@ -288,8 +288,8 @@ def on_conventions(model: MarkerModel, p: Array, information: Array, reference: 
             continue  # not a revolute joint
         axis = motion[3:, 0] / np.linalg.norm(motion[3:, 0])
         for proximal in (False, True):
-            if proximal and (model.floating or model.pin_model.parents[j] != 0):
-                continue  # only a fixed base turns with its first joint's axis
+            if proximal and not _at_the_roots_joint(model, j):
+                continue  # the root's markers turn about a joint on the root only (or a later axis of a ball there)
             turned = _turn(model, j, axis, proximal)
             tangent = (turned(p, 1e-6) - turned(p, -1e-6)) / 2e-6
             if not tangent.any() or not tangent @ information @ tangent < DEFAULT_THRESHOLD * (tangent**2 @ weights):
@@ -314,27 +314,52 @@ def _nearest_turn(turned, p: Array, weights: Array, reference: Array) -> float:
     return float(minimize_scalar(far, bounds=(nearest - spacing, nearest + spacing), method="bounded", options={"xatol": 1e-10}).x)
 
 
+def _root_joint(model: MarkerModel) -> int:
+    """The joint carrying the root link: the free flyer of a floating base, else the universe (0)."""
+    return 1 if model.floating else 0
+
+
+def _at_the_roots_joint(model: MarkerModel, joint: int) -> bool:
+    """Whether the joint is on the root, or at the origin of the one on the root with none between moving it (a ball's
+    later axes: three revolutes at one point)."""
+    pm, root = model.pin_model, _root_joint(model)
+    while pm.parents[joint] != root:
+        if joint <= root or np.any(pm.jointPlacements[joint].translation):
+            return False
+        joint = pm.parents[joint]
+    return joint > root
+
+
 def _turn(model: MarkerModel, joint: int, axis: Array, proximal: bool):
-    """`turned(p, angle)` -> p (P,) with the markers of the joint's link (`proximal`: a fixed base's pose and its
-    markers, the other way) turned by angle [rad] about the joint's axis (its frame's `axis`, (3,)) through its
-    origin: with the joint's angle shifted by -angle, every marker stays where it was."""
+    """`turned(p, angle)` -> p (P,) with the markers of the joint's link (`proximal`: the root's markers and a fixed
+    base's pose, the other way; a floating base's pose is a pose's) turned by angle [rad] about the joint's axis (its
+    frame's `axis`, (3,)) through its origin: with the joint's angle (`proximal` and a later axis of a ball: the ball's
+    angles) turned back, every marker stays where it was."""
     layout, prm = model.layout, model.params
     offsets = np.arange(len(model.p))[prm.offsets].reshape(-1, 3)  # (M, 3) each marker's offset parameters
-    mine = np.flatnonzero(layout.marker_joint == (0 if proximal else joint))
+    mine = np.flatnonzero(layout.marker_joint == (_root_joint(model) if proximal else joint))
     rot, trans = layout.link_rot[mine], layout.link_trans[mine]  # each marker's link in its joint's frame
 
-    placements: dict[bytes, pin.SE3] = {}  # the joint's placement in the root's frame, per p (its segment's length)
+    placements: dict[bytes, pin.SE3] = {}  # the joint's placement in the root's frame at the zero pose, per p
+
+    def in_root(p: Array) -> pin.SE3:
+        key = p.tobytes()
+        if key not in placements:
+            at = model.with_params(p)
+            data = at.pin_model.createData()
+            pin.forwardKinematics(at.pin_model, data, pin.neutral(at.pin_model))
+            placements[key] = data.oMi[_root_joint(model)].inverse() * data.oMi[joint]
+        return placements[key]
 
     def turned(p: Array, angle: float) -> Array:
         out = p.copy()
         if proximal:  # in the root's frame, about the joint's origin there
-            key = p.tobytes()
-            if key not in placements:
-                placements[key] = model.with_params(p).pin_model.jointPlacements[joint].copy()
-            origin, spin = placements[key].translation, pin.exp3(angle * (placements[key].rotation @ axis))
-            base_rot = model._prior_rot @ pin.exp3(p[3:6])
-            out[0:3] = p[0:3] + base_rot @ (origin - spin @ origin)
-            out[3:6] = pin.log3(model._prior_rot.T @ base_rot @ spin)
+            placement = in_root(p)
+            origin, spin = placement.translation, pin.exp3(angle * (placement.rotation @ axis))
+            if not model.floating:
+                base_rot = model._prior_rot @ pin.exp3(p[3:6])
+                out[0:3] = p[0:3] + base_rot @ (origin - spin @ origin)
+                out[3:6] = pin.log3(model._prior_rot.T @ base_rot @ spin)
             move = lambda y: spin.T @ (y - origin) + origin  # noqa: E731
         else:
             spin = pin.exp3(angle * axis)

@@ -25,7 +25,7 @@ from artic_est.calibration.identifiability import (
 from artic_est.calibration.poses import marker_positions, seed_poses
 from artic_est.sources import simulate
 
-from conftest import INDEX_FINGER, assert_close
+from conftest import CHAIN_FLOATING, INDEX_FINGER, assert_close
 from hands import FINGERS, HAND
 
 
@@ -136,6 +136,21 @@ def test_on_conventions_turns_a_far_turned_base_back_exactly(finger):
     longer[finger.params.segments.start] = 0.004
     information = frame_information(finger, turned + longer, back)
     assert_close(on_conventions(finger, turned + longer, information, finger.p), finger.p + longer, atol=1e-7)
+
+
+def test_on_conventions_turns_a_floating_roots_markers_back():
+    """A floating base's markers turned 0.6 rad about the joint on the root (the base and that joint's angle absorb it:
+    the information cannot tell the turn) are turned back to the config's."""
+    chain = MarkerModel.from_yaml(CHAIN_FLOATING)
+    model = chain.pin_model
+    on_root = int(np.flatnonzero(np.asarray(model.parents) == 1)[0])  # the joint on the free flyer's body
+    data = model.createData()
+    pin.forwardKinematics(model, data, pin.neutral(model))
+    axis = np.asarray(data.joints[on_root].S)[3:].ravel()
+    turned = _turn(chain, on_root, axis, proximal=True)(chain.p, 0.6)
+    assert np.abs(turned - chain.p).max() > 1e-3
+    information = frame_information(chain, turned, spanning_poses(chain, 50))
+    assert_close(on_conventions(chain, turned, information, chain.p), chain.p, atol=1e-7)
 
 
 def test_identified_directions_are_one_prior_std_each_and_leave_only_what_the_priors_decide(finger):
