@@ -337,7 +337,7 @@ def _turn(model: MarkerModel, joint: int, axis: Array, proximal: bool):
     angles) turned back, every marker stays where it was."""
     layout, prm = model.layout, model.params
     offsets = np.arange(len(model.p))[prm.offsets].reshape(-1, 3)  # (M, 3) each marker's offset parameters
-    mine = np.flatnonzero(layout.marker_joint == (_root_joint(model) if proximal else joint))
+    mine = np.flatnonzero(model.root_markers if proximal else layout.marker_joint == joint)
     rot, trans = layout.link_rot[mine], layout.link_trans[mine]  # each marker's link in its joint's frame
 
     placements: dict[bytes, pin.SE3] = {}  # the joint's placement in the root's frame at the zero pose, per p
